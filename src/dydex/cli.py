@@ -1,0 +1,5 @@
+"""The `dydex` command."""
+
+
+def main() -> None:
+    raise SystemExit("no subcommands yet")
