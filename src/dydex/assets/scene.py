@@ -1,0 +1,272 @@
+"""The handover scene: robot + one object + a visual-only target marker + floor, lights, backdrop.
+
+A scene is compiled once per object. Its keyframe `"grasp"` holds the object in the thrower's
+(right) palm, both arms in a human-like ready pose, the thrower's fingers closed on it (the
+keyframe's `ctrl` keeps squeezing). It is found per object: the object is placed just clear of
+the palm in each of its principal orientations, the fingers close and it settles for
+`settle_time` seconds under gravity; the orientation in which it moved least is kept.
+
+Geom groups: 0 robot, 1 object, 2 world (floor, backdrop), 4 the target marker. The head camera
+renders groups 0-2 only, so the marker never enters the policy's images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from dydex.assets import robot_constants as C
+from dydex.assets.objects import ObjectSpec, add_object_to_spec, get_object
+from dydex.assets.robot import RobotSpec, build_robot, grip_targets, human_pose
+
+TIMESTEP = 1.0 / 120.0
+"""Physics step (seconds): 120 Hz, the paper's simulation rate."""
+
+MARKER_GROUP = 4
+EXTERNAL_CAMERA_POS = (1.25, -0.85, 1.75)
+EXTERNAL_CAMERA_TARGET = (0.30, 0.0, 1.18)
+
+
+def _look_at(pos, target) -> list[float]:
+    """Quaternion of a camera at `pos` looking at `target` with world z up (cameras look along -z)."""
+    zaxis = np.asarray(pos, dtype=float) - np.asarray(target, dtype=float)
+    zaxis /= np.linalg.norm(zaxis)
+    xaxis = np.cross([0.0, 0.0, 1.0], zaxis)
+    xaxis /= np.linalg.norm(xaxis)
+    yaxis = np.cross(zaxis, xaxis)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.stack([xaxis, yaxis, zaxis], axis=1).flatten())
+    return quat.tolist()
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Scene composition options."""
+
+    timestep: float = TIMESTEP
+    """Physics timestep in seconds."""
+    settle_time: float = 0.5
+    """Seconds the object settles in the thrower's palm when the grasp keyframe is built."""
+    target: tuple[float, float, float] = (0.42, 0.17, 1.22)
+    """Default catch point (world, metres): a little above and in front of the left palm."""
+    floor_rgba: tuple[float, float, float, float] = (0.35, 0.37, 0.40, 1.0)
+    """Floor colour (the checker texture modulates it)."""
+    backdrop_distance: float = 2.2
+    """Distance (metres, along +x) of the backdrop wall the head camera sees behind the workspace."""
+    solver_iterations: int = 30
+    """Constraint solver iterations (MuJoCo `opt.iterations`)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.timestep <= 0.02:
+            raise ValueError(f"SceneConfig.timestep must be in (0, 0.02] s, got {self.timestep}")
+        if self.settle_time < 0.0:
+            raise ValueError(f"SceneConfig.settle_time must be >= 0 s, got {self.settle_time}")
+        if self.backdrop_distance <= 1.0:
+            raise ValueError(f"SceneConfig.backdrop_distance must be > 1 m, got {self.backdrop_distance}")
+        if self.solver_iterations < 1:
+            raise ValueError(f"SceneConfig.solver_iterations must be >= 1, got {self.solver_iterations}")
+
+
+@dataclass
+class Scene:
+    """A compiled scene and the names in it."""
+
+    spec: mujoco.MjSpec
+    model: mujoco.MjModel
+    robot: RobotSpec
+    obj: ObjectSpec
+    config: SceneConfig = field(default_factory=SceneConfig)
+    object_body: str = "object"
+    object_joint: str = "object_joint"
+    object_geom: str = "object_geom"
+    target_body: str = "target"
+    grasp_key: str = "grasp"
+
+
+def _add_world(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    spec.option.timestep = cfg.timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.iterations = cfg.solver_iterations
+    spec.option.ls_iterations = 10
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 960
+    spec.visual.quality.shadowsize = 0
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+
+    spec.add_texture(
+        name="floor_tex",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.42, 0.44, 0.47],
+        rgb2=[0.30, 0.32, 0.35],
+        width=256,
+        height=256,
+    )
+    spec.add_material(name="floor_mat", texrepeat=[6, 6], reflectance=0.0).textures[
+        mujoco.mjtTextureRole.mjTEXROLE_RGB
+    ] = "floor_tex"
+    spec.add_texture(
+        name="backdrop_tex",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.55, 0.62, 0.70],
+        rgb2=[0.25, 0.28, 0.33],
+        width=128,
+        height=128,
+    )
+    spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.75, 0.80, 0.86],
+        rgb2=[0.35, 0.38, 0.42],
+        width=64,
+        height=64,
+    )
+    spec.add_material(name="backdrop_mat").textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "backdrop_tex"
+
+    world = spec.worldbody
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        material="floor_mat",
+        rgba=list(cfg.floor_rgba),
+        contype=C.COL_STATIC,
+        conaffinity=C.COL_ARM | C.COL_HAND | C.COL_OBJECT,
+        group=2,
+    )
+    world.add_geom(
+        name="backdrop",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=[cfg.backdrop_distance, 0.0, 1.5],
+        size=[0.02, 3.0, 1.5],
+        material="backdrop_mat",
+        contype=0,
+        conaffinity=0,
+        group=2,
+    )
+    world.add_light(
+        name="key", pos=[0.6, -0.6, 3.0], dir=[-0.2, 0.2, -1.0], diffuse=[0.6, 0.6, 0.6], castshadow=False
+    )
+    world.add_light(
+        name="fill", pos=[-0.5, 0.8, 2.5], dir=[0.3, -0.3, -1.0], diffuse=[0.3, 0.3, 0.3], castshadow=False
+    )
+    world.add_camera(
+        name="external",
+        pos=list(EXTERNAL_CAMERA_POS),
+        quat=_look_at(EXTERNAL_CAMERA_POS, EXTERNAL_CAMERA_TARGET),
+        fovy=45,
+    )
+
+
+def _add_target(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    target = spec.worldbody.add_body(name="target", pos=list(cfg.target), mocap=True)
+    target.add_geom(
+        name="target_marker",
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[0.015, 0, 0],
+        rgba=[0.1, 0.9, 0.3, 0.6],
+        contype=0,
+        conaffinity=0,
+        group=MARKER_GROUP,
+    )
+
+
+def _orientations(obj: ObjectSpec) -> list[np.ndarray]:
+    """Candidate rotations (object frame -> hand frame) for resting the object in the palm.
+
+    Each puts one principal axis along the palm normal (hand +x) and the longest remaining
+    axis along the fingers (hand -z); the flattest pose comes first.
+    """
+    extents = obj.half_extents()
+    candidates = []
+    for up in np.argsort(extents, kind="stable"):
+        rest = [i for i in np.argsort(extents, kind="stable") if i != up]
+        mat = np.zeros((3, 3))
+        mat[0, up] = 1.0  # hand x <- the object's axis along the palm normal
+        mat[2, rest[-1]] = 1.0  # hand z <- its longest remaining axis
+        mat[1] = np.cross(mat[2], mat[0])
+        candidates.append(mat)
+    return candidates
+
+
+def _ready_pose(model: mujoco.MjModel, scene: Scene) -> tuple[mujoco.MjData, np.ndarray]:
+    data = mujoco.MjData(model)
+    pose = human_pose("right", "throw") | human_pose("left", "catch")
+    for joint, value in pose.items():
+        data.joint(joint).qpos[0] = value
+    targets = pose | grip_targets(scene.robot.agent("thrower").side)
+    ctrl = np.zeros(model.nu)
+    for side in scene.robot.sides.values():
+        for act in side.hand_actuators:
+            ctrl[model.actuator(act).id] = targets[act]
+    mujoco.mj_kinematics(model, data)
+    return data, ctrl
+
+
+def _settle(
+    model: mujoco.MjModel, scene: Scene, rotation: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Place the object just clear of the palm in `rotation`, let it settle.
+
+    Returns (qpos, ctrl, how far the object moved relative to the palm in metres).
+    """
+    data, ctrl = _ready_pose(model, scene)
+    thrower = scene.robot.agent("thrower")
+    site = data.site(thrower.palm_site)
+    hand_rot = site.xmat.reshape(3, 3).copy()  # columns: palm normal, across the palm, toward the wrist
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (hand_rot @ rotation).flatten())
+    normal = hand_rot[:, 0]
+    half_thickness = float((rotation @ scene.obj.half_extents())[0])
+    obj_qpos = model.jnt_qposadr[model.joint(scene.object_joint).id]
+    body_id = model.body(scene.object_body).id
+    for clearance in np.arange(0.001, 0.1, 0.002):
+        data.qpos[obj_qpos : obj_qpos + 3] = site.xpos + normal * (half_thickness + clearance)
+        data.qpos[obj_qpos + 3 : obj_qpos + 7] = quat
+        mujoco.mj_forward(model, data)
+        contacts = data.contact[: data.ncon]
+        if not any(body_id in (model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]) for c in contacts):
+            break
+    start = data.qpos[obj_qpos : obj_qpos + 3] - site.xpos
+    data.ctrl[:] = ctrl
+    data.qvel[:] = 0.0
+    for _ in range(int(round(scene.config.settle_time / model.opt.timestep))):
+        mujoco.mj_step(model, data)
+    moved = float(np.linalg.norm(data.qpos[obj_qpos : obj_qpos + 3] - site.xpos - start))
+    return data.qpos.copy(), ctrl, moved
+
+
+def _grasp_state(model: mujoco.MjModel, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """The resting pose, among the candidate orientations, in which the object moves least."""
+    settled = [_settle(model, scene, rotation) for rotation in _orientations(scene.obj)]
+    qpos, ctrl, _ = min(settled, key=lambda s: s[2])
+    return qpos, ctrl
+
+
+def build_scene(obj: str | ObjectSpec = "cube", config: SceneConfig | None = None) -> Scene:
+    """Compose and compile the scene for one object, with its `"grasp"` keyframe.
+
+    Args:
+        obj: a catalogue name or an `ObjectSpec`.
+        config: scene options; defaults to `SceneConfig()`.
+    """
+    cfg = config or SceneConfig()
+    obj_spec = get_object(obj) if isinstance(obj, str) else obj
+    spec = mujoco.MjSpec()
+    spec.modelname = f"dydex_handover_{obj_spec.name}"
+    _add_world(spec, cfg)
+    robot = build_robot(spec)
+    _add_target(spec, cfg)
+    add_object_to_spec(spec, obj_spec, pos=(0.4, -0.17, 1.3), name="object")
+    model = spec.compile()
+    scene = Scene(spec=spec, model=model, robot=robot, obj=obj_spec, config=cfg)
+
+    qpos, ctrl = _grasp_state(model, scene)
+    spec.add_key(name=scene.grasp_key, qpos=qpos.tolist(), ctrl=ctrl.tolist(), mpos=list(cfg.target))
+    scene.model = spec.compile()
+    return scene
