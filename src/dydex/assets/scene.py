@@ -19,12 +19,32 @@ import numpy as np
 
 from dydex.assets import robot_constants as C
 from dydex.assets.objects import ObjectSpec, add_object_to_spec, get_object
-from dydex.assets.robot import RobotSpec, build_robot, grip_targets, human_pose
+from dydex.assets.robot import AGENT_SIDES, RobotSpec, build_robot, grip_targets, human_pose
+from dydex.sim.contacts import add_contact_sensor
 
 TIMESTEP = 1.0 / 120.0
 """Physics step (seconds): 120 Hz, the paper's simulation rate."""
 
 MARKER_GROUP = 4
+OBJECT_RESTITUTION = 0.1
+"""Nominal coefficient of restitution of the object's contacts."""
+OBJECT_SOLMIX = 1000.0
+"""The object's solref dominates the mix in every contact it is part of."""
+CONTACT_TIMECONST = 0.02
+"""Contact solref time constant (seconds), MuJoCo's default."""
+
+
+def restitution_to_dampratio(restitution: np.ndarray | float) -> np.ndarray:
+    """Damping ratio of MuJoCo's contact spring-damper (`solref[1]`) giving a restitution.
+
+    A contact in MuJoCo is a mass-spring-damper with time constant `solref[0]` and damping
+    ratio zeta = `solref[1]`. An underdamped impact leaves with e = exp(-pi zeta / sqrt(1 - zeta^2))
+    of its approach speed; inverted: zeta = -ln e / sqrt(pi^2 + ln^2 e). e -> 0 gives zeta -> 1
+    (critical damping, MuJoCo's default); e = 0.1 gives 0.59. Restitution is clipped to [1e-4, 0.99].
+    """
+    e = np.clip(np.asarray(restitution, dtype=float), 1e-4, 0.99)
+    log_e = np.log(e)
+    return -log_e / np.sqrt(np.pi**2 + log_e**2)
 EXTERNAL_CAMERA_POS = (1.25, -0.85, 1.75)
 EXTERNAL_CAMERA_TARGET = (0.30, 0.0, 1.18)
 
@@ -83,6 +103,21 @@ class Scene:
     object_geom: str = "object_geom"
     target_body: str = "target"
     grasp_key: str = "grasp"
+
+    @staticmethod
+    def hand_object_sensor(agent: str) -> str:
+        """Contact sensor: contacts between an agent's hand (palm, fingers, thumb) and the object."""
+        return f"{agent}_hand_object"
+
+    @staticmethod
+    def arm_any_sensor(agent: str) -> str:
+        """Contact sensor: all contacts of an agent's whole arm and hand, with anything."""
+        return f"{agent}_arm_any"
+
+    @staticmethod
+    def arm_object_sensor(agent: str) -> str:
+        """Contact sensor: contacts of an agent's whole arm and hand with the object."""
+        return f"{agent}_arm_object"
 
 
 def _add_world(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
@@ -263,6 +298,15 @@ def build_scene(obj: str | ObjectSpec = "cube", config: SceneConfig | None = Non
     robot = build_robot(spec)
     _add_target(spec, cfg)
     add_object_to_spec(spec, obj_spec, pos=(0.4, -0.17, 1.3), name="object")
+    geom = spec.geom("object_geom")
+    geom.solref = [CONTACT_TIMECONST, float(restitution_to_dampratio(OBJECT_RESTITUTION))]
+    geom.solmix = OBJECT_SOLMIX
+    # Batched contact queries. An arm's contacts with anything but the object are unintended
+    # (self-collision, the other arm, the torso, the floor): arm_any - arm_object.
+    for agent, side in AGENT_SIDES.items():
+        add_contact_sensor(spec, Scene.hand_object_sensor(agent), subtree1=f"{side}_hand", body2="object")
+        add_contact_sensor(spec, Scene.arm_any_sensor(agent), subtree1=f"{side}_upper_arm")
+        add_contact_sensor(spec, Scene.arm_object_sensor(agent), subtree1=f"{side}_upper_arm", body2="object")
     model = spec.compile()
     scene = Scene(spec=spec, model=model, robot=robot, obj=obj_spec, config=cfg)
 

@@ -1,0 +1,31 @@
+"""Batched CPU simulation: many copies of one MuJoCo model stepped together, with contact sensors."""
+
+from dydex.sim.batched import (
+    DEFAULT_BIND,
+    STATE_SPEC,
+    UNSTABLE_WARNINGS,
+    BatchedSim,
+    Contact,
+    step_reproduces,
+)
+from dydex.sim.contacts import (
+    CONTACT_FIELDS,
+    CONTACT_REDUCE,
+    ContactSensorLayout,
+    add_contact_sensor,
+    contact_sensor_layout,
+)
+
+__all__ = [
+    "CONTACT_FIELDS",
+    "CONTACT_REDUCE",
+    "DEFAULT_BIND",
+    "STATE_SPEC",
+    "UNSTABLE_WARNINGS",
+    "BatchedSim",
+    "Contact",
+    "ContactSensorLayout",
+    "add_contact_sensor",
+    "contact_sensor_layout",
+    "step_reproduces",
+]

@@ -23,7 +23,7 @@ environment, until the environment is reset.
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import mujoco
@@ -419,7 +419,7 @@ class BatchedSim:
 
     # ------------------------------------------------------------------ internals
 
-    def _call(self, run) -> None:
+    def _call(self, run: Callable[[], None]) -> None:
         try:
             run()
         except mujoco.batch.SimulationError as err:

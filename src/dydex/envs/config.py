@@ -1,0 +1,143 @@
+"""Configuration of the handover environment: one dataclass per component, validated on creation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from dydex.envs.features import FEATURE_SOURCES
+from dydex.envs.rewards import RewardConfig
+
+
+def _check_range(owner: str, name: str, value: tuple[float, float]) -> None:
+    if len(value) != 2:
+        raise ValueError(f"{owner}.{name} must be a (low, high) pair, got {value}")
+    lo, hi = value
+    if lo > hi:
+        raise ValueError(f"{owner}.{name} must have low <= high, got ({lo}, {hi})")
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Domain randomisation, paper Table "Randomization Parameters". Each term can be switched off.
+
+    Ranges are uniform U(low, high); noise terms are Gaussian standard deviations.
+    """
+
+    enabled: bool = True
+    """Master switch: False turns every term off."""
+    object_mass: bool = True
+    """Sample the object's mass (inertia scaled with it)."""
+    object_mass_range: tuple[float, float] = (0.3, 0.5)
+    """kg, sampled (replaces the catalogue mass)."""
+    object_color: bool = True
+    """Sample the object's RGB colour uniformly in [0, 1]^3."""
+    joint_stiffness: bool = True
+    """Scale the position servos' stiffness (kp of the hand actuators)."""
+    joint_stiffness_range: tuple[float, float] = (0.75, 1.5)
+    """Scale factor."""
+    joint_damping: bool = True
+    """Scale the joints' damping: passive dof damping and the velocity servos' gain kv."""
+    joint_damping_range: tuple[float, float] = (0.75, 1.5)
+    """Scale factor."""
+    restitution: bool = True
+    """Offset the coefficient of restitution of the object's contacts."""
+    restitution_base: float = 0.1
+    """Nominal restitution the offset is added to (see `randomization.restitution_to_dampratio`)."""
+    restitution_range: tuple[float, float] = (-0.04, 0.04)
+    """Additive offset."""
+    friction: bool = True
+    """Offset the sliding friction of the object and the hands."""
+    friction_range: tuple[float, float] = (-0.04, 0.04)
+    """Additive offset."""
+    obs_noise_std: float = 0.02
+    """Per-step additive observation noise, N(0, std)."""
+    obs_bias_std: float = 0.001
+    """Per-episode additive observation bias, N(0, std)."""
+    action_noise_std: float = 0.002
+    """Per-step additive noise on the normalised action, N(0, std)."""
+    action_bias_std: float = 0.0001
+    """Per-episode additive bias on the normalised action, N(0, std)."""
+    background_prob: float = 0.3
+    """Probability per episode of additive N(0, background_std) pixel noise on the background (RGB only)."""
+    background_std: float = 1.0
+    """Std of the background noise, in units of the image's [0, 1] intensity range."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_range"):
+                _check_range("RandomizationConfig", f.name, value)
+            elif f.name.endswith("_std") and value < 0:
+                raise ValueError(f"RandomizationConfig.{f.name} must be >= 0, got {value}")
+        lo, _ = self.object_mass_range
+        if lo <= 0:
+            raise ValueError(f"RandomizationConfig.object_mass_range must be > 0 kg, got {self.object_mass_range}")
+        for name in ("joint_stiffness_range", "joint_damping_range"):
+            if getattr(self, name)[0] <= 0:
+                raise ValueError(f"RandomizationConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.restitution_base < 1.0:
+            raise ValueError(f"RandomizationConfig.restitution_base must be in [0, 1), got {self.restitution_base}")
+        if not 0.0 <= self.background_prob <= 1.0:
+            raise ValueError(f"RandomizationConfig.background_prob must be in [0, 1], got {self.background_prob}")
+
+    def on(self, term: str) -> bool:
+        """Whether a switchable term is active (the master switch and its own)."""
+        return self.enabled and bool(getattr(self, term))
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The handover Dec-POMDP (paper §III-A)."""
+
+    num_envs: int = 16
+    """Number of parallel environments."""
+    objects: str = "train"
+    """Objects: "train", "unseen", "all", a name, comma-separated names, or a user-object file.
+    Env i gets object i mod (number of objects)."""
+    num_threads: int = 0
+    """Simulation threads (0: one per CPU)."""
+    episode_length_s: float = 3.0
+    """Episode length in seconds (time-out = truncation)."""
+    decimation: int = 2
+    """Physics steps per control step: 120 Hz physics, 60 Hz control."""
+    feature_source: str = "geometric"
+    """Where the visual feature f comes from: "geometric" (no rendering), "none" (zeros), "rgb"."""
+    history: int = 6
+    """Frames of f in the catcher's observation (f_t ... f_{t-5})."""
+    target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
+    """Lower corner of the box p_target is sampled from (world, metres), in front of the catcher's palm."""
+    target_high: tuple[float, float, float] = (0.48, 0.22, 1.30)
+    """Upper corner of that box."""
+    joint_noise: float = 0.02
+    """Half-width (radians) of the uniform noise on the catcher's arm joints at reset (the thrower's
+    gets a tenth of it, so that its grasp stays intact)."""
+    min_object_height: float = 0.1
+    """Failure: object below this height (m)."""
+    max_target_distance: float = 0.4
+    """Failure: catcher palm farther than this from p_target (m)."""
+    min_palm_distance: float = 0.1
+    """Failure: palms closer than this (m)."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Reward weights (Eq. 10)."""
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    """Domain randomisation."""
+
+    def __post_init__(self) -> None:
+        if self.num_envs < 1:
+            raise ValueError(f"EnvConfig.num_envs must be >= 1, got {self.num_envs}")
+        if self.num_threads < 0:
+            raise ValueError(f"EnvConfig.num_threads must be >= 0, got {self.num_threads}")
+        if not self.episode_length_s > 0:
+            raise ValueError(f"EnvConfig.episode_length_s must be > 0 s, got {self.episode_length_s}")
+        if self.decimation < 1:
+            raise ValueError(f"EnvConfig.decimation must be >= 1, got {self.decimation}")
+        if self.feature_source not in FEATURE_SOURCES:
+            raise ValueError(f"EnvConfig.feature_source must be one of {FEATURE_SOURCES}, got {self.feature_source!r}")
+        if self.history < 1:
+            raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
+        for lo, hi in zip(self.target_low, self.target_high, strict=True):
+            if lo > hi:
+                raise ValueError(f"EnvConfig.target_low must be <= target_high, got {self.target_low} > {self.target_high}")
+        for name in ("joint_noise", "min_object_height", "max_target_distance", "min_palm_distance"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")

@@ -1,0 +1,402 @@
+"""The handover task as a batched two-agent Dec-POMDP (paper §III-A), Isaac-Lab-DirectMARLEnv style.
+
+Agents `thrower` (right arm + hand) and `catcher` (left arm + hand) act together; they share one
+reward. Every array is `(num_envs, ...)`; per-agent data is a dict keyed by agent name. Finished
+envs reset automatically inside `step`; their last observation is kept in `info["final_obs"]`.
+
+Objects: each object has its own compiled scene and `BatchedSim`; env i simulates object
+i mod K. A step loops over the K objects (K <= 18), never over envs.
+
+Action (Eq. 1), 13 per agent in [-1, 1] (values outside are clipped, as the space's bounds say):
+    arm  (7): qdot_d = a * vmax_j, vmax_j the actuator's velocity limit (8 / 10 / 12 rad/s for
+              shoulder / elbow / wrist)
+    hand (6): q_d = lo_j + (a + 1) / 2 * (hi_j - lo_j), the joint's range
+Observation (Eq. 2-3): thrower {q_throw (13), p_target (3), f_t (8)} = 24;
+    catcher {q_catch (13), p_target (3), f_t ... f_{t-5} (48)} = 64. q: the 7 arm and 6 actuated
+    hand joint angles (radians); p_target: world frame (metres).
+State (Eq. 4): both observations, qdot_throw (13), qdot_catch (13), p_obj (3), v_obj (3) = 120.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from dydex.assets.objects import resolve_objects
+from dydex.assets.scene import Scene, build_scene
+from dydex.envs.config import EnvConfig
+from dydex.envs.features import FEATURE_DIM, GeometricFeatures, NoFeatures, object_visible
+from dydex.envs.randomization import DomainRandomizer
+from dydex.envs.rewards import reward_terms
+from dydex.sim.batched import BatchedSim
+
+AGENTS = ("thrower", "catcher")
+ACTION_DIM = 13
+FAILURES = ("object_fell", "catcher_off_target", "palms_too_close", "unintended_contact", "out_of_view")
+
+
+@dataclass
+class _Group:
+    """The envs simulating one object."""
+
+    scene: Scene
+    sim: BatchedSim
+    env_ids: np.ndarray  # global env indices, Shape: (n,)
+    dr: DomainRandomizer
+
+
+class _Indices:
+    """Model addresses of one agent, resolved once (identical across objects' scenes)."""
+
+    def __init__(self, model: mujoco.MjModel, scene: Scene, agent: str) -> None:
+        side = scene.robot.agent(agent)
+        joints = [model.joint(j).id for j in side.joints]
+        self.qpos = model.jnt_qposadr[joints]
+        self.qvel = model.jnt_dofadr[joints]
+        self.actuators = np.array([model.actuator(a).id for a in side.actuators])
+        lo, hi = model.actuator_ctrlrange[self.actuators].T
+        self.arm = np.arange(7)
+        self.hand = np.arange(7, ACTION_DIM)
+        self.ctrl_lo, self.ctrl_hi = lo, hi
+        self.palm_site = model.site(side.palm_site).id
+        self.arm_qpos = model.jnt_qposadr[[model.joint(j).id for j in side.arm_joints]]
+
+
+class HandoverEnv:
+    """Batched bimanual throw-and-catch.
+
+    Args:
+        cfg: the environment config.
+        seed: seed of the env's generator (used until `reset(seed=...)` reseeds it).
+    """
+
+    possible_agents = AGENTS
+
+    def __init__(self, cfg: EnvConfig | None = None, seed: int = 0) -> None:
+        self.cfg = cfg or EnvConfig()
+        self.num_envs = self.cfg.num_envs
+        self.objects = resolve_objects(self.cfg.objects)
+        self.agents = list(AGENTS)
+        self.rng = np.random.default_rng(seed)
+        self._groups: list[_Group] = []
+        self.object_index = np.arange(self.num_envs) % len(self.objects)
+        threads = self.cfg.num_threads
+        for k, obj in enumerate(self.objects):
+            ids = np.flatnonzero(self.object_index == k)
+            if ids.size == 0:
+                continue
+            scene = build_scene(obj)
+            sim = BatchedSim(scene.model, len(ids), threads, bind=_BIND)
+            self._groups.append(_Group(scene, sim, ids, DomainRandomizer(self.cfg.randomization, sim, scene)))
+        scene0 = self._groups[0].scene
+        model0 = scene0.model
+        self.scene = scene0
+        self._idx = {a: _Indices(model0, scene0, a) for a in AGENTS}
+        self._robot_dofs = np.concatenate(
+            [model0.jnt_dofadr[[model0.joint(j).id for j in s.arm_joints + s.hand_joints]] for s in scene0.robot.sides.values()]
+        )
+        obj_joint = model0.joint(scene0.object_joint).id
+        self._obj_qpos = model0.jnt_qposadr[obj_joint]
+        self._obj_qvel = model0.jnt_dofadr[obj_joint]
+        self._obj_body = model0.body(scene0.object_body).id
+        self._camera = model0.camera(scene0.robot.camera).id
+        self._target_mocap = model0.body_mocapid[model0.body(scene0.target_body).id]
+        self._grasp_key = model0.key(scene0.grasp_key).id
+        self.physics_dt = model0.opt.timestep
+        self.step_dt = self.physics_dt * self.cfg.decimation
+        self.max_episode_length = int(round(self.cfg.episode_length_s / self.step_dt))
+        if self.max_episode_length < 1:
+            raise ValueError(
+                f"EnvConfig.episode_length_s must be at least one control step ({self.step_dt:.4f} s), "
+                f"got {self.cfg.episode_length_s}"
+            )
+
+        fovy = float(model0.cam_fovy[self._camera])
+        self._geometric = GeometricFeatures(self.objects, fovy)
+        if self.cfg.feature_source == "geometric":
+            self.feature_source = self._geometric
+        elif self.cfg.feature_source == "none":
+            self.feature_source = NoFeatures()
+        else:
+            raise NotImplementedError(
+                "EnvConfig.feature_source='rgb' needs the vision encoder; set feature_source to 'geometric' or 'none'"
+            )
+
+        obs_dims = {"thrower": 13 + 3 + FEATURE_DIM, "catcher": 13 + 3 + FEATURE_DIM * self.cfg.history}
+        self.observation_spaces = {
+            a: spaces.Box(-np.inf, np.inf, shape=(d,), dtype=np.float64) for a, d in obs_dims.items()
+        }
+        self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float64) for a in AGENTS}
+        self.state_space = spaces.Box(-np.inf, np.inf, shape=(sum(obs_dims.values()) + 13 + 13 + 3 + 3,), dtype=np.float64)
+
+        n = self.num_envs
+        self.episode_length = np.zeros(n, dtype=np.int64)
+        self.target = np.zeros((n, 3))
+        self.hit = np.zeros(n, dtype=bool)
+        self.history = np.zeros((n, self.cfg.history, FEATURE_DIM))
+        self.obs_bias = {a: np.zeros((n, obs_dims[a])) for a in AGENTS}
+        self.action_bias = {a: np.zeros((n, ACTION_DIM)) for a in AGENTS}
+        self.background_noise = np.zeros(n, dtype=bool)
+        self.unstable_count = 0
+        self._obs: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ gathering
+
+    def _gather(self, field: str, cols=None) -> np.ndarray:
+        """A bound sim field for all envs in global order. Shape: (num_envs, ...)."""
+        first = self._groups[0].sim.data(field)
+        shape = first.shape[1:] if cols is None else first[:, cols].shape[1:]
+        out = np.empty((self.num_envs, *shape))
+        for g in self._groups:
+            arr = g.sim.data(field)
+            out[g.env_ids] = arr if cols is None else arr[:, cols]
+        return out
+
+    def _sensor(self, name: str) -> np.ndarray:
+        out = np.empty(self.num_envs)
+        for g in self._groups:
+            out[g.env_ids] = g.sim.contact_count(name)
+        return out
+
+    @property
+    def object_pos(self) -> np.ndarray:
+        """Object position, world frame, metres. Shape: (num_envs, 3)."""
+        return self._gather("xpos")[:, self._obj_body]
+
+    @property
+    def object_mat(self) -> np.ndarray:
+        """Object orientation (object-to-world). Shape: (num_envs, 3, 3)."""
+        return self._gather("xmat")[:, self._obj_body].reshape(-1, 3, 3)
+
+    @property
+    def camera_pos(self) -> np.ndarray:
+        return self._gather("cam_xpos")[:, self._camera]
+
+    @property
+    def camera_mat(self) -> np.ndarray:
+        return self._gather("cam_xmat")[:, self._camera].reshape(-1, 3, 3)
+
+    def palm_pos(self, agent: str) -> np.ndarray:
+        """An agent's palm-site position, world frame. Shape: (num_envs, 3)."""
+        return self._gather("site_xpos")[:, self._idx[agent].palm_site]
+
+    # ------------------------------------------------------------------ API
+
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Reset every env. Returns the observations, per agent (num_envs, obs_dim)."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._reset_idx(np.arange(self.num_envs))
+        self._obs = self._observations()
+        return self._obs
+
+    def state(self) -> np.ndarray:
+        """Critic state (Eq. 4). Shape: (num_envs, 120)."""
+        obs = self._obs if self._obs is not None else self._observations()
+        qvel = self._gather("qvel")
+        parts = [obs["thrower"], obs["catcher"]]
+        parts += [qvel[:, self._idx[a].qvel] for a in AGENTS]
+        parts += [self.object_pos, qvel[:, self._obj_qvel : self._obj_qvel + 3]]
+        return np.concatenate(parts, axis=1)
+
+    def step(self, actions: dict[str, np.ndarray]):
+        """Advance one control step (decimation physics steps).
+
+        Args:
+            actions: per agent, Shape: (num_envs, 13), normalised to [-1, 1].
+        Returns:
+            obs, rewards, terminated, truncated, info: dicts per agent of (num_envs, ...) arrays
+            (rewards, terminated and truncated are the same for both agents: a shared task).
+        """
+        ctrl = self._actions_to_ctrl(actions)
+        for g in self._groups:
+            g.sim.step(ctrl[g.env_ids], nstep=self.cfg.decimation)
+        self.episode_length += 1
+
+        unstable = np.zeros(self.num_envs, dtype=bool)
+        for g in self._groups:
+            unstable[g.env_ids] = g.sim.unstable()
+
+        f_geo = self._geometric(self)
+        features = f_geo if self.feature_source is self._geometric else self.feature_source(self)
+        self.history = np.concatenate([features[:, None], self.history[:, :-1]], axis=1)
+
+        obj_pos = self.object_pos
+        catcher_palm, thrower_palm = self.palm_pos("catcher"), self.palm_pos("thrower")
+        contact_left = self._sensor(Scene.hand_object_sensor("catcher")) > 0
+        self.hit |= contact_left
+        qvel = self._gather("qvel")
+        torque = self._gather("qfrc_actuator")[:, self._robot_dofs]
+        terms = reward_terms(
+            self.cfg.reward,
+            l_target=np.linalg.norm(obj_pos - self.target, axis=1),
+            l_obj=np.linalg.norm(obj_pos - catcher_palm, axis=1),
+            l_hand=np.linalg.norm(thrower_palm - catcher_palm, axis=1),
+            contact_left=contact_left,
+            torque=torque,
+            qvel=qvel[:, self._robot_dofs],
+        )
+        reward = sum(terms.values())
+
+        failures = self.failure_masks(obj_pos, catcher_palm, thrower_palm, f_geo)
+        failed = np.zeros(self.num_envs, dtype=bool)
+        for mask in failures.values():
+            failed |= mask
+        terminated = failed | unstable
+        truncated = (self.episode_length >= self.max_episode_length) & ~terminated
+        thrower_contact = self._sensor(Scene.hand_object_sensor("thrower")) > 0
+        success = truncated & contact_left & ~thrower_contact
+        reward = np.where(unstable, 0.0, reward)
+
+        obs = self._observations()
+        done = terminated | truncated
+        info: dict = {
+            "reward_terms": terms,
+            "failures": {k: int(v.sum()) for k, v in failures.items()},
+            "failure_masks": failures,
+            "unstable": int(unstable.sum()),
+            "done": done,
+            "hit": self.hit.copy(),
+            "success": success,
+            "episode_length": self.episode_length.copy(),
+        }
+        self.unstable_count += int(unstable.sum())
+        if done.any():
+            info["final_obs"] = {a: o.copy() for a, o in obs.items()}
+            info["final_state"] = self.state_from(obs)
+            ids = np.flatnonzero(done)
+            self._reset_idx(ids)
+            fresh = self._observations()
+            for a in AGENTS:
+                obs[a][ids] = fresh[a][ids]
+        self._obs = obs
+        rewards = {a: reward.copy() for a in AGENTS}
+        return obs, rewards, {a: terminated.copy() for a in AGENTS}, {a: truncated.copy() for a in AGENTS}, info
+
+    def hold_action(self) -> dict[str, np.ndarray]:
+        """Normalised actions that hold the grasp keyframe: arms still, hands at the keyframe targets.
+
+        Per agent, Shape: (num_envs, 13). The "no throw" action.
+        """
+        key_ctrl = self.scene.model.key_ctrl[self._grasp_key]
+        out = {}
+        for agent in AGENTS:
+            idx = self._idx[agent]
+            a = np.zeros(ACTION_DIM)
+            lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
+            a[idx.hand] = 2.0 * (key_ctrl[idx.actuators[idx.hand]] - lo) / (hi - lo) - 1.0
+            out[agent] = np.tile(a, (self.num_envs, 1))
+        return out
+
+    def state_from(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The critic state for given observations and the current physics. Shape: (num_envs, 120)."""
+        saved, self._obs = self._obs, obs
+        try:
+            return self.state()
+        finally:
+            self._obs = saved
+
+    def close(self) -> None:
+        self._groups.clear()
+
+    # ------------------------------------------------------------------ internals
+
+    def _actions_to_ctrl(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        ctrl = np.zeros((self.num_envs, self._groups[0].sim.model.nu))
+        noise = self.cfg.randomization
+        for agent in AGENTS:
+            if agent not in actions:
+                raise KeyError(f"actions must hold an entry for every agent {AGENTS}, missing {agent!r}")
+            a = np.asarray(actions[agent], dtype=np.float64)
+            if a.shape != (self.num_envs, ACTION_DIM):
+                raise ValueError(f"actions[{agent!r}] must have shape {(self.num_envs, ACTION_DIM)}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"actions[{agent!r}] holds NaN or Inf")
+            if noise.enabled and noise.action_noise_std > 0:
+                a = a + self.rng.normal(0.0, noise.action_noise_std, a.shape)
+            a = np.clip(a + self.action_bias[agent], -1.0, 1.0)
+            idx = self._idx[agent]
+            lo, hi = idx.ctrl_lo, idx.ctrl_hi
+            value = np.empty_like(a)
+            value[:, idx.arm] = a[:, idx.arm] * hi[idx.arm]
+            value[:, idx.hand] = lo[idx.hand] + (a[:, idx.hand] + 1.0) * 0.5 * (hi[idx.hand] - lo[idx.hand])
+            ctrl[:, idx.actuators] = value
+        return ctrl
+
+    def failure_masks(self, obj_pos=None, catcher_palm=None, thrower_palm=None, f_geo=None) -> dict[str, np.ndarray]:
+        """The five failure conditions (§III-A.4) at the current state. Each Shape: (num_envs,) bool.
+
+        The arguments, if given, are the current values the caller already computed.
+        """
+        cfg = self.cfg
+        obj_pos = self.object_pos if obj_pos is None else obj_pos
+        catcher_palm = self.palm_pos("catcher") if catcher_palm is None else catcher_palm
+        thrower_palm = self.palm_pos("thrower") if thrower_palm is None else thrower_palm
+        f_geo = self._geometric(self) if f_geo is None else f_geo
+        unintended = np.zeros(self.num_envs, dtype=bool)
+        for agent in AGENTS:
+            unintended |= self._sensor(Scene.arm_any_sensor(agent)) > self._sensor(Scene.arm_object_sensor(agent))
+        return {
+            "object_fell": obj_pos[:, 2] < cfg.min_object_height,
+            "catcher_off_target": np.linalg.norm(catcher_palm - self.target, axis=1) > cfg.max_target_distance,
+            "palms_too_close": np.linalg.norm(thrower_palm - catcher_palm, axis=1) < cfg.min_palm_distance,
+            "unintended_contact": unintended,
+            "out_of_view": ~object_visible(f_geo),
+        }
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        qpos = self._gather("qpos")
+        f_now = self.history[:, 0]
+        n = self.num_envs
+        obs = {
+            "thrower": np.concatenate([qpos[:, self._idx["thrower"].qpos], self.target, f_now], axis=1),
+            "catcher": np.concatenate(
+                [qpos[:, self._idx["catcher"].qpos], self.target, self.history.reshape(n, -1)], axis=1
+            ),
+        }
+        noise = self.cfg.randomization
+        for a in AGENTS:
+            obs[a] = obs[a] + self.obs_bias[a]
+            if noise.enabled and noise.obs_noise_std > 0:
+                obs[a] = obs[a] + self.rng.normal(0.0, noise.obs_noise_std, obs[a].shape)
+        return obs
+
+    def _reset_idx(self, env_ids: np.ndarray) -> None:
+        """Reset the given envs: grasp keyframe, joint noise, new target, randomisation, fresh history."""
+        cfg, rng = self.cfg, self.rng
+        env_ids = np.asarray(env_ids, dtype=np.int64)
+        self.target[env_ids] = rng.uniform(cfg.target_low, cfg.target_high, size=(len(env_ids), 3))
+        for g in self._groups:
+            mask = np.isin(g.env_ids, env_ids)
+            local = np.flatnonzero(mask)
+            if local.size == 0:
+                continue
+            g.sim.reset(local, keyframe=self._grasp_key)
+            g.dr.apply(local, rng)
+            qpos = g.sim.qpos
+            for agent, scale in (("catcher", 1.0), ("thrower", 0.1)):
+                adr = self._idx[agent].arm_qpos
+                qpos[local[:, None], adr] += rng.uniform(-1, 1, size=(local.size, adr.size)) * cfg.joint_noise * scale
+            g.sim.data("mocap_pos")[local, self._target_mocap] = self.target[g.env_ids[local]]
+            g.sim.forward(local)
+        n = len(env_ids)
+        noise = cfg.randomization
+        for a in AGENTS:
+            dim = self.obs_bias[a].shape[1]
+            self.obs_bias[a][env_ids] = rng.normal(0.0, noise.obs_bias_std, (n, dim)) if noise.enabled else 0.0
+            self.action_bias[a][env_ids] = (
+                rng.normal(0.0, noise.action_bias_std, (n, ACTION_DIM)) if noise.enabled else 0.0
+            )
+        # Drawn here, applied by the RGB renderer: background pixel noise for this episode.
+        self.background_noise[env_ids] = (rng.random(n) < noise.background_prob) if noise.enabled else False
+        self.episode_length[env_ids] = 0
+        self.hit[env_ids] = False
+        f = self._geometric(self) if self.feature_source is self._geometric else self.feature_source(self)
+        self.history[env_ids] = f[env_ids, None, :]
+
+
+_BIND = ("qpos", "qvel", "ctrl", "time", "qacc", "sensordata", "xpos", "xmat", "site_xpos", "cam_xpos", "cam_xmat",
+         "qfrc_actuator", "mocap_pos")

@@ -1,0 +1,190 @@
+"""The batched handover env: spaces, determinism, grasp, failures, randomisation, validation."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dydex.envs.config import EnvConfig, RandomizationConfig
+from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
+
+NO_DR = RandomizationConfig(enabled=False)
+
+
+def make(num_envs=2, objects="cube", **kw):
+    return HandoverEnv(EnvConfig(num_envs=num_envs, objects=objects, num_threads=1, **kw), seed=0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make(num_envs=3, randomization=NO_DR)
+
+
+def random_actions(env, rng):
+    return {a: rng.uniform(-1, 1, (env.num_envs, 13)) for a in AGENTS}
+
+
+def test_spaces_match_arrays(env):
+    obs = env.reset(seed=0)
+    assert env.observation_spaces["thrower"].shape == (24,)
+    assert env.observation_spaces["catcher"].shape == (64,)
+    assert env.state_space.shape == (120,)
+    for a in AGENTS:
+        assert env.action_spaces[a].shape == (13,)
+        assert obs[a].shape == (3, *env.observation_spaces[a].shape)
+    assert env.state().shape == (3, 120)
+    obs, rew, term, trunc, info = env.step(random_actions(env, np.random.default_rng(0)))
+    for a in AGENTS:
+        assert obs[a].shape == (3, *env.observation_spaces[a].shape)
+        assert rew[a].shape == term[a].shape == trunc[a].shape == (3,)
+        assert np.all(np.isfinite(obs[a]))
+    assert env.max_episode_length == 180  # 3 s at 60 Hz
+
+
+def test_same_seed_same_rollout():
+    def rollout(seed):
+        env = make(num_envs=2)
+        rng = np.random.default_rng(7)
+        out = [env.reset(seed=seed)["catcher"]]
+        for _ in range(40):
+            obs, rew, *_ = env.step(random_actions(env, rng))
+            out += [obs["catcher"], obs["thrower"], rew["thrower"][:, None], env.state()]
+        return np.concatenate(out, axis=1)
+
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("randomization", [NO_DR, RandomizationConfig()], ids=["nominal", "randomized"])
+def test_grasp_holds_for_a_full_episode_without_a_throw(randomization):
+    env = make(num_envs=9, objects="train", randomization=randomization)
+    env.reset(seed=1)
+    hold = env.hold_action()
+    for step in range(env.max_episode_length):
+        _, _, term, trunc, info = env.step(hold)
+        assert not term["thrower"].any(), {k: v for k, v in info["failures"].items() if v}
+        # Still in the thrower's palm: its centre within 12 cm of the palm site (long objects lie
+        # over the fingers, their centres up to ~9 cm from it).
+        gap = np.linalg.norm(env.object_pos - env.palm_pos("thrower"), axis=1)
+        assert np.all(gap < 0.12)
+    assert trunc["thrower"].all()
+    # Held by the thrower the whole time: no success (the catcher never got it).
+    assert not info["success"].any()
+
+
+def _only(masks, name):
+    return [k for k, v in masks.items() if v.any()] == ([name] if name else [])
+
+
+def _set_object(env, pos):
+    for g in env._groups:
+        adr = env._obj_qpos
+        g.sim.qpos[:, adr : adr + 3] = pos
+        g.sim.qvel[:] = 0.0
+        g.sim.forward()
+
+
+def _set_joints(env, values):
+    for g in env._groups:
+        model = g.scene.model
+        for joint, value in values.items():
+            g.sim.qpos[:, model.jnt_qposadr[model.joint(joint).id]] = value
+        g.sim.forward()
+
+
+def test_each_failure_triggered_by_its_state_only():
+    env = make(num_envs=2, randomization=NO_DR)
+    env.reset(seed=0)
+    assert set(env.failure_masks()) == set(FAILURES)
+    assert _only(env.failure_masks(), None)
+    _set_object(env, [0.45, 0.0, 0.05])
+    assert _only(env.failure_masks(), "object_fell")
+    _set_object(env, [-0.6, 0.0, 1.5])  # behind the head
+    assert _only(env.failure_masks(), "out_of_view")
+
+    env.reset(seed=0)
+    env.target[:] = env.palm_pos("catcher") + [0.0, 0.0, 0.45]
+    assert _only(env.failure_masks(), "catcher_off_target")
+
+    env.reset(seed=0)
+    dist = np.linalg.norm(env.palm_pos("catcher") - env.palm_pos("thrower"), axis=1)
+    env.cfg = dataclasses.replace(env.cfg, min_palm_distance=float(dist.max()) + 0.01)
+    assert _only(env.failure_masks(), "palms_too_close")
+
+    # The catcher's arm hanging across the body: its forearm touches the pelvis.
+    env.cfg = dataclasses.replace(env.cfg, min_palm_distance=0.1, max_target_distance=10.0)
+    env.reset(seed=0)
+    _set_joints(env, {"left_shoulder_pitch": 0.0, "left_shoulder_roll": -0.45, "left_elbow": 0.0})
+    assert _only(env.failure_masks(), "unintended_contact")
+
+
+def test_failure_terminates_and_auto_resets():
+    env = make(num_envs=2, randomization=NO_DR)
+    env.reset(seed=0)
+    _set_object(env, [0.45, 0.0, 0.05])
+    obs, _, term, trunc, info = env.step(env.hold_action())
+    assert term["catcher"].all() and not trunc["catcher"].any()
+    assert info["failures"]["object_fell"] == 2
+    # The final observation is the failed state's; the returned one is the fresh episode's.
+    assert not np.array_equal(info["final_obs"]["thrower"], obs["thrower"])
+    assert np.all(env.episode_length == 0)
+    assert np.all(env.object_pos[:, 2] > 1.0)
+
+
+def test_time_out_truncates_with_terminal_observation():
+    env = make(num_envs=1, randomization=NO_DR, episode_length_s=0.1)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, _ = env.step(env.hold_action())
+        assert not trunc["thrower"].any()
+    _, _, term, trunc, info = env.step(env.hold_action())
+    assert trunc["thrower"].all() and not term["thrower"].any()
+    assert "final_obs" in info
+
+
+def test_randomized_parameters_stay_in_range():
+    cfg = RandomizationConfig()
+    env = make(num_envs=8, randomization=cfg)
+    env.reset(seed=3)
+    g = env._groups[0]
+    model = g.scene.model
+    obj_body, obj_geom = model.body("object").id, model.geom("object_geom").id
+    mass = g.sim.batch.expanded("body_mass")[:, obj_body]
+    assert np.all((mass >= 0.3) & (mass <= 0.5)) and np.unique(mass).size == 8
+    rgba = g.sim.batch.expanded("geom_rgba")[:, obj_geom]
+    assert np.all((rgba[:, :3] >= 0) & (rgba[:, :3] <= 1))
+    act = model.actuator("right_index").id
+    kp = g.sim.batch.expanded("actuator_gainprm")[:, act, 0] / model.actuator_gainprm[act, 0]
+    assert np.all((kp >= 0.75) & (kp <= 1.5))
+    act = model.actuator("left_elbow").id
+    kv = g.sim.batch.expanded("actuator_gainprm")[:, act, 0] / model.actuator_gainprm[act, 0]
+    assert np.all((kv >= 0.75) & (kv <= 1.5))
+    friction = g.sim.batch.expanded("geom_friction")[:, obj_geom, 0] - model.geom_friction[obj_geom, 0]
+    assert np.all(np.abs(friction) <= 0.04)
+    assert np.all(np.abs(env.obs_bias["catcher"]) < 0.01)
+    # Each term switches off on its own.
+    env = make(num_envs=2, randomization=dataclasses.replace(cfg, object_mass=False))
+    env.reset(seed=3)
+    assert env._groups[0].sim.batch.expanded("body_mass") is None
+
+
+def test_invalid_config_names_the_field():
+    with pytest.raises(ValueError, match="episode_length_s"):
+        EnvConfig(episode_length_s=-1.0)
+    with pytest.raises(ValueError, match="feature_source"):
+        EnvConfig(feature_source="lidar")
+    with pytest.raises(ValueError, match="target_low"):
+        EnvConfig(target_low=(0.5, 0.0, 1.0), target_high=(0.4, 0.1, 1.1))
+    with pytest.raises(ValueError, match="object_mass_range"):
+        RandomizationConfig(object_mass_range=(0.5, 0.3))
+    with pytest.raises(ValueError, match="num_envs"):
+        EnvConfig(num_envs=0)
+
+
+def test_bad_actions_get_a_clear_error(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions\['thrower'\] must have shape"):
+        env.step({"thrower": np.zeros((3, 12)), "catcher": np.zeros((3, 13))})
+    with pytest.raises(ValueError, match="NaN"):
+        env.step({"thrower": np.full((3, 13), np.nan), "catcher": np.zeros((3, 13))})
