@@ -61,13 +61,13 @@ def test_grasp_holds_for_a_full_episode_without_a_throw(randomization):
     env = make(num_envs=9, objects="train", randomization=randomization)
     env.reset(seed=1)
     hold = env.hold_action()
-    for step in range(env.max_episode_length):
+    for _ in range(env.max_episode_length):
         _, _, term, trunc, info = env.step(hold)
         assert not term["thrower"].any(), {k: v for k, v in info["failures"].items() if v}
-        # Still in the thrower's palm: its centre within 12 cm of the palm site (long objects lie
-        # over the fingers, their centres up to ~9 cm from it).
+        # Still in the thrower's palm: its centre within 8 cm of the palm site (measured: at most
+        # 6.1 cm for cuboid_b, whose 12 cm length lies over the fingers).
         gap = np.linalg.norm(env.object_pos - env.palm_pos("thrower"), axis=1)
-        assert np.all(gap < 0.12)
+        assert np.all(gap < 0.08)
     assert trunc["thrower"].all()
     # Held by the thrower the whole time: no success (the catcher never got it).
     assert not info["success"].any()
@@ -188,3 +188,30 @@ def test_bad_actions_get_a_clear_error(env):
         env.step({"thrower": np.zeros((3, 12)), "catcher": np.zeros((3, 13))})
     with pytest.raises(ValueError, match="NaN"):
         env.step({"thrower": np.full((3, 13), np.nan), "catcher": np.zeros((3, 13))})
+
+
+def test_catcher_history_shifts_and_resets():
+    env = make(num_envs=2, randomization=NO_DR)
+    obs = env.reset(seed=0)
+    f0 = obs["thrower"][:, 16:24]
+    # At reset the history holds the first frame six times.
+    assert np.array_equal(obs["catcher"][:, 16:], np.tile(f0, 6))
+    rng = np.random.default_rng(0)
+    frames = [f0]
+    for _ in range(3):
+        obs, *_ = env.step(random_actions(env, rng))
+        frames.append(obs["thrower"][:, 16:24])
+    history = obs["catcher"][:, 16:].reshape(2, 6, 8)
+    for lag in range(4):
+        assert np.array_equal(history[:, lag], frames[-1 - lag])
+    assert np.array_equal(history[:, 4], f0) and np.array_equal(history[:, 5], f0)
+
+
+def test_feature_sources():
+    env = make(num_envs=2, randomization=NO_DR, feature_source="none")
+    obs = env.reset(seed=0)
+    assert not obs["thrower"][:, 16:].any() and not obs["catcher"][:, 16:].any()
+    obs = make(num_envs=2, randomization=NO_DR).reset(seed=0)
+    assert obs["thrower"][:, 23].tolist() == [1.0, 1.0]  # the object is in view at the start
+    with pytest.raises(ValueError, match="feature_source 'rgb' is not available"):
+        make(num_envs=1, feature_source="rgb")

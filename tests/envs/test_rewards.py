@@ -21,7 +21,9 @@ def test_each_term_by_hand():
     assert catching_reward(np.array([0.0, 0.05])) == pytest.approx([1.0, math.exp(-0.5)])
     assert contact_reward(np.array([True, False])).tolist() == [1.0, 0.0]
     # Joint powers (2 * 3, -1 * 4) -> -sqrt(36 + 16)
-    assert action_penalty(np.array([[2.0, -1.0]]), np.array([[3.0, 4.0]]))[0] == pytest.approx(-math.sqrt(52.0))
+    assert action_penalty(np.array([[2.0, -1.0]]), np.array([[3.0, 4.0]]))[0] == pytest.approx(
+        -math.sqrt(52.0)
+    )
     assert hand_proximity_penalty(np.array([0.2]))[0] == pytest.approx(-math.exp(-2.0))
 
 
@@ -35,7 +37,9 @@ def test_eq10_total_on_a_constructed_state():
         torque=np.array([[10.0, 0.0, 5.0]]),
         qvel=np.array([[2.0, 9.0, -4.0]]),
     )
-    expected = 4 * math.exp(-0.5) + 0.5 * math.exp(-1.0) + 1.0 - 0.0001 * math.sqrt(400.0 + 400.0) - math.exp(-3.0)
+    expected = (
+        4 * math.exp(-0.5) + 0.5 * math.exp(-1.0) + 1.0 - 0.0001 * math.sqrt(400.0 + 400.0) - math.exp(-3.0)
+    )
     assert sum(terms.values())[0] == pytest.approx(expected, rel=1e-12)
     assert terms["action"][0] == pytest.approx(-0.0001 * math.sqrt(800.0))
 

@@ -45,6 +45,8 @@ def restitution_to_dampratio(restitution: np.ndarray | float) -> np.ndarray:
     e = np.clip(np.asarray(restitution, dtype=float), 1e-4, 0.99)
     log_e = np.log(e)
     return -log_e / np.sqrt(np.pi**2 + log_e**2)
+
+
 EXTERNAL_CAMERA_POS = (1.25, -0.85, 1.75)
 EXTERNAL_CAMERA_TARGET = (0.30, 0.0, 1.18)
 

@@ -71,14 +71,20 @@ class RandomizationConfig:
                 raise ValueError(f"RandomizationConfig.{f.name} must be >= 0, got {value}")
         lo, _ = self.object_mass_range
         if lo <= 0:
-            raise ValueError(f"RandomizationConfig.object_mass_range must be > 0 kg, got {self.object_mass_range}")
+            raise ValueError(
+                f"RandomizationConfig.object_mass_range must be > 0 kg, got {self.object_mass_range}"
+            )
         for name in ("joint_stiffness_range", "joint_damping_range"):
             if getattr(self, name)[0] <= 0:
                 raise ValueError(f"RandomizationConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.restitution_base < 1.0:
-            raise ValueError(f"RandomizationConfig.restitution_base must be in [0, 1), got {self.restitution_base}")
+            raise ValueError(
+                f"RandomizationConfig.restitution_base must be in [0, 1), got {self.restitution_base}"
+            )
         if not 0.0 <= self.background_prob <= 1.0:
-            raise ValueError(f"RandomizationConfig.background_prob must be in [0, 1], got {self.background_prob}")
+            raise ValueError(
+                f"RandomizationConfig.background_prob must be in [0, 1], got {self.background_prob}"
+            )
 
     def on(self, term: str) -> bool:
         """Whether a switchable term is active (the master switch and its own)."""
@@ -132,12 +138,16 @@ class EnvConfig:
         if self.decimation < 1:
             raise ValueError(f"EnvConfig.decimation must be >= 1, got {self.decimation}")
         if self.feature_source not in FEATURE_SOURCES:
-            raise ValueError(f"EnvConfig.feature_source must be one of {FEATURE_SOURCES}, got {self.feature_source!r}")
+            raise ValueError(
+                f"EnvConfig.feature_source must be one of {FEATURE_SOURCES}, got {self.feature_source!r}"
+            )
         if self.history < 1:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
         for lo, hi in zip(self.target_low, self.target_high, strict=True):
             if lo > hi:
-                raise ValueError(f"EnvConfig.target_low must be <= target_high, got {self.target_low} > {self.target_high}")
+                raise ValueError(
+                    f"EnvConfig.target_low must be <= target_high, got {self.target_low} > {self.target_high}"
+                )
         for name in ("joint_noise", "min_object_height", "max_target_distance", "min_palm_distance"):
             if getattr(self, name) < 0:
                 raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")

@@ -17,7 +17,8 @@ centre projects inside the image in front of the camera. An invisible object giv
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -122,7 +123,9 @@ class GeometricFeatures:
         inside = np.prod(hi - lo, axis=-1) / np.maximum(full, 1e-12)
         safe_d = np.maximum(d, 1e-3)
         delta = self._area[obj] / 4.0 * (self.focal / safe_d) ** 2 / (4.0 * self.aspect) * inside
-        f = np.concatenate([np.minimum(delta, 1.0)[:, None], centre, lo, hi, np.ones_like(d)[:, None]], axis=1)
+        f = np.concatenate(
+            [np.minimum(delta, 1.0)[:, None], centre, lo, hi, np.ones_like(d)[:, None]], axis=1
+        )
         f[~visible] = 0.0
         return f
 
@@ -140,3 +143,27 @@ class NoFeatures:
 def object_visible(f: np.ndarray) -> np.ndarray:
     """The visibility flag of a geometric feature vector. Shape: (num_envs,) bool."""
     return f[:, 7] > 0.5
+
+
+# name -> factory(env) building the source for a HandoverEnv. Another source (the RGB encoder)
+# registers itself here; the env looks its config's `feature_source` up, nothing else changes.
+_FACTORIES: dict[str, Callable[[Any], FeatureSource]] = {}
+
+
+def register_feature_source(name: str, factory: Callable[[Any], FeatureSource]) -> None:
+    """Make `EnvConfig(feature_source=name)` build its source with `factory(env)`."""
+    if name not in FEATURE_SOURCES:
+        raise ValueError(f"feature source name must be one of {FEATURE_SOURCES}, got {name!r}")
+    _FACTORIES[name] = factory
+
+
+def make_feature_source(name: str, env: Any) -> FeatureSource:
+    """Build the registered source `name` for `env`."""
+    if name not in _FACTORIES:
+        hint = " (it is registered by the vision module: import dydex.vision first)" if name == "rgb" else ""
+        raise ValueError(f"feature_source {name!r} is not available{hint}; registered: {sorted(_FACTORIES)}")
+    return _FACTORIES[name](env)
+
+
+register_feature_source("geometric", lambda env: env.geometric_features)
+register_feature_source("none", lambda env: NoFeatures())

@@ -28,7 +28,7 @@ from gymnasium import spaces
 from dydex.assets.objects import resolve_objects
 from dydex.assets.scene import Scene, build_scene
 from dydex.envs.config import EnvConfig
-from dydex.envs.features import FEATURE_DIM, GeometricFeatures, NoFeatures, object_visible
+from dydex.envs.features import FEATURE_DIM, GeometricFeatures, make_feature_source, object_visible
 from dydex.envs.randomization import DomainRandomizer
 from dydex.envs.rewards import reward_terms
 from dydex.sim.batched import BatchedSim
@@ -96,7 +96,10 @@ class HandoverEnv:
         self.scene = scene0
         self._idx = {a: _Indices(model0, scene0, a) for a in AGENTS}
         self._robot_dofs = np.concatenate(
-            [model0.jnt_dofadr[[model0.joint(j).id for j in s.arm_joints + s.hand_joints]] for s in scene0.robot.sides.values()]
+            [
+                model0.jnt_dofadr[[model0.joint(j).id for j in s.arm_joints + s.hand_joints]]
+                for s in scene0.robot.sides.values()
+            ]
         )
         obj_joint = model0.joint(scene0.object_joint).id
         self._obj_qpos = model0.jnt_qposadr[obj_joint]
@@ -115,22 +118,18 @@ class HandoverEnv:
             )
 
         fovy = float(model0.cam_fovy[self._camera])
-        self._geometric = GeometricFeatures(self.objects, fovy)
-        if self.cfg.feature_source == "geometric":
-            self.feature_source = self._geometric
-        elif self.cfg.feature_source == "none":
-            self.feature_source = NoFeatures()
-        else:
-            raise NotImplementedError(
-                "EnvConfig.feature_source='rgb' needs the vision encoder; set feature_source to 'geometric' or 'none'"
-            )
+        # Always computed: the out-of-view failure reads its visibility flag whatever f is.
+        self.geometric_features = GeometricFeatures(self.objects, fovy)
+        self.feature_source = make_feature_source(self.cfg.feature_source, self)
 
         obs_dims = {"thrower": 13 + 3 + FEATURE_DIM, "catcher": 13 + 3 + FEATURE_DIM * self.cfg.history}
         self.observation_spaces = {
             a: spaces.Box(-np.inf, np.inf, shape=(d,), dtype=np.float64) for a, d in obs_dims.items()
         }
         self.action_spaces = {a: spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float64) for a in AGENTS}
-        self.state_space = spaces.Box(-np.inf, np.inf, shape=(sum(obs_dims.values()) + 13 + 13 + 3 + 3,), dtype=np.float64)
+        self.state_space = spaces.Box(
+            -np.inf, np.inf, shape=(sum(obs_dims.values()) + 13 + 13 + 3 + 3,), dtype=np.float64
+        )
 
         n = self.num_envs
         self.episode_length = np.zeros(n, dtype=np.int64)
@@ -220,8 +219,8 @@ class HandoverEnv:
         for g in self._groups:
             unstable[g.env_ids] = g.sim.unstable()
 
-        f_geo = self._geometric(self)
-        features = f_geo if self.feature_source is self._geometric else self.feature_source(self)
+        f_geo = self.geometric_features(self)
+        features = f_geo if self.feature_source is self.geometric_features else self.feature_source(self)
         self.history = np.concatenate([features[:, None], self.history[:, :-1]], axis=1)
 
         obj_pos = self.object_pos
@@ -274,7 +273,13 @@ class HandoverEnv:
                 obs[a][ids] = fresh[a][ids]
         self._obs = obs
         rewards = {a: reward.copy() for a in AGENTS}
-        return obs, rewards, {a: terminated.copy() for a in AGENTS}, {a: truncated.copy() for a in AGENTS}, info
+        return (
+            obs,
+            rewards,
+            {a: terminated.copy() for a in AGENTS},
+            {a: truncated.copy() for a in AGENTS},
+            info,
+        )
 
     def hold_action(self) -> dict[str, np.ndarray]:
         """Normalised actions that hold the grasp keyframe: arms still, hands at the keyframe targets.
@@ -312,7 +317,9 @@ class HandoverEnv:
                 raise KeyError(f"actions must hold an entry for every agent {AGENTS}, missing {agent!r}")
             a = np.asarray(actions[agent], dtype=np.float64)
             if a.shape != (self.num_envs, ACTION_DIM):
-                raise ValueError(f"actions[{agent!r}] must have shape {(self.num_envs, ACTION_DIM)}, got {a.shape}")
+                raise ValueError(
+                    f"actions[{agent!r}] must have shape {(self.num_envs, ACTION_DIM)}, got {a.shape}"
+                )
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"actions[{agent!r}] holds NaN or Inf")
             if noise.enabled and noise.action_noise_std > 0:
@@ -326,7 +333,9 @@ class HandoverEnv:
             ctrl[:, idx.actuators] = value
         return ctrl
 
-    def failure_masks(self, obj_pos=None, catcher_palm=None, thrower_palm=None, f_geo=None) -> dict[str, np.ndarray]:
+    def failure_masks(
+        self, obj_pos=None, catcher_palm=None, thrower_palm=None, f_geo=None
+    ) -> dict[str, np.ndarray]:
         """The five failure conditions (§III-A.4) at the current state. Each Shape: (num_envs,) bool.
 
         The arguments, if given, are the current values the caller already computed.
@@ -335,13 +344,16 @@ class HandoverEnv:
         obj_pos = self.object_pos if obj_pos is None else obj_pos
         catcher_palm = self.palm_pos("catcher") if catcher_palm is None else catcher_palm
         thrower_palm = self.palm_pos("thrower") if thrower_palm is None else thrower_palm
-        f_geo = self._geometric(self) if f_geo is None else f_geo
+        f_geo = self.geometric_features(self) if f_geo is None else f_geo
         unintended = np.zeros(self.num_envs, dtype=bool)
         for agent in AGENTS:
-            unintended |= self._sensor(Scene.arm_any_sensor(agent)) > self._sensor(Scene.arm_object_sensor(agent))
+            unintended |= self._sensor(Scene.arm_any_sensor(agent)) > self._sensor(
+                Scene.arm_object_sensor(agent)
+            )
         return {
             "object_fell": obj_pos[:, 2] < cfg.min_object_height,
-            "catcher_off_target": np.linalg.norm(catcher_palm - self.target, axis=1) > cfg.max_target_distance,
+            "catcher_off_target": np.linalg.norm(catcher_palm - self.target, axis=1)
+            > cfg.max_target_distance,
             "palms_too_close": np.linalg.norm(thrower_palm - catcher_palm, axis=1) < cfg.min_palm_distance,
             "unintended_contact": unintended,
             "out_of_view": ~object_visible(f_geo),
@@ -379,14 +391,18 @@ class HandoverEnv:
             qpos = g.sim.qpos
             for agent, scale in (("catcher", 1.0), ("thrower", 0.1)):
                 adr = self._idx[agent].arm_qpos
-                qpos[local[:, None], adr] += rng.uniform(-1, 1, size=(local.size, adr.size)) * cfg.joint_noise * scale
+                qpos[local[:, None], adr] += (
+                    rng.uniform(-1, 1, size=(local.size, adr.size)) * cfg.joint_noise * scale
+                )
             g.sim.data("mocap_pos")[local, self._target_mocap] = self.target[g.env_ids[local]]
             g.sim.forward(local)
         n = len(env_ids)
         noise = cfg.randomization
         for a in AGENTS:
             dim = self.obs_bias[a].shape[1]
-            self.obs_bias[a][env_ids] = rng.normal(0.0, noise.obs_bias_std, (n, dim)) if noise.enabled else 0.0
+            self.obs_bias[a][env_ids] = (
+                rng.normal(0.0, noise.obs_bias_std, (n, dim)) if noise.enabled else 0.0
+            )
             self.action_bias[a][env_ids] = (
                 rng.normal(0.0, noise.action_bias_std, (n, ACTION_DIM)) if noise.enabled else 0.0
             )
@@ -394,9 +410,26 @@ class HandoverEnv:
         self.background_noise[env_ids] = (rng.random(n) < noise.background_prob) if noise.enabled else False
         self.episode_length[env_ids] = 0
         self.hit[env_ids] = False
-        f = self._geometric(self) if self.feature_source is self._geometric else self.feature_source(self)
+        f = (
+            self.geometric_features(self)
+            if self.feature_source is self.geometric_features
+            else self.feature_source(self)
+        )
         self.history[env_ids] = f[env_ids, None, :]
 
 
-_BIND = ("qpos", "qvel", "ctrl", "time", "qacc", "sensordata", "xpos", "xmat", "site_xpos", "cam_xpos", "cam_xmat",
-         "qfrc_actuator", "mocap_pos")
+_BIND = (
+    "qpos",
+    "qvel",
+    "ctrl",
+    "time",
+    "qacc",
+    "sensordata",
+    "xpos",
+    "xmat",
+    "site_xpos",
+    "cam_xpos",
+    "cam_xmat",
+    "qfrc_actuator",
+    "mocap_pos",
+)

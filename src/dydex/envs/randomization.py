@@ -60,7 +60,9 @@ class DomainRandomizer:
         if cfg.on("object_mass"):
             mass = rng.uniform(*cfg.object_mass_range, size=n)
             sim.expand("body_mass")[env_ids, self._obj_body] = mass
-            sim.expand("body_inertia")[env_ids, self._obj_body] = self._inertia0 * (mass / self._mass0)[:, None]
+            sim.expand("body_inertia")[env_ids, self._obj_body] = (
+                self._inertia0 * (mass / self._mass0)[:, None]
+            )
             drawn["object_mass"] = mass
             setconst = True
         if cfg.on("object_color"):
