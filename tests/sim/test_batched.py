@@ -80,23 +80,27 @@ def controls(num_envs: int, nu: int, nstep: int, seed: int = 0) -> np.ndarray:
     return np.cumsum(rng.normal(0.0, 0.3, (nstep, num_envs, nu)), axis=0)
 
 
-def plain_rollout(model: mujoco.MjModel, ctrl: np.ndarray, qpos0=None) -> dict[str, np.ndarray]:
-    """mj_step loop on one MjData, recording state and current kinematics. ctrl: (nstep, nu)."""
+def plain_rollout(model: mujoco.MjModel, ctrl: np.ndarray) -> dict[str, np.ndarray]:
+    """mj_step loop on one MjData. ctrl: (nstep, nu). Records state, derived fields as mj_step leaves
+    them ("lag_*": at the state before the step) and recomputed at the new state ("cur_*")."""
     data = mujoco.MjData(model)
-    if qpos0 is not None:
-        data.qpos[:] = qpos0
     mujoco.mj_forward(model, data)
-    out: dict[str, list] = {"qpos": [], "qvel": [], "xpos": [], "sensordata": []}
+    out: dict[str, list] = {
+        key: [] for key in ("qpos", "lag_xpos", "lag_sensordata", "cur_xpos", "cur_sensordata")
+    }
     for u in ctrl:
         data.ctrl[:] = u
         mujoco.mj_step(model, data)
-        # kinematics at the new state leave the trajectory unchanged: mj_step recomputes them
+        out["qpos"].append(data.qpos.copy())
+        out["lag_xpos"].append(data.xpos.copy())
+        out["lag_sensordata"].append(data.sensordata.copy())
+        # recomputing the stages leaves the trajectory unchanged: mj_step starts from scratch
         mujoco.mj_fwdPosition(model, data)
         mujoco.mj_sensorPos(model, data)
         mujoco.mj_fwdVelocity(model, data)
         mujoco.mj_sensorVel(model, data)
-        for key in out:
-            out[key].append(getattr(data, key).copy())
+        out["cur_xpos"].append(data.xpos.copy())
+        out["cur_sensordata"].append(data.sensordata.copy())
     return {key: np.array(value) for key, value in out.items()}
 
 
@@ -131,13 +135,16 @@ def test_bound_array_shapes():
     assert sim.qpos.flags.writeable and not sim.xpos.flags.writeable
 
 
-@pytest.mark.parametrize("persistent", [True, False])
-def test_matches_plain_mj_step_loop(persistent):
+MODES = [(False, False), (False, True), (True, False), (True, True)]  # (persistent, current_derived)
+
+
+@pytest.mark.parametrize(("persistent", "current"), MODES)
+def test_matches_plain_mj_step_loop(persistent, current):
     model = arm_model()
     num_envs, nstep = 5, 60
     ctrl = controls(num_envs, model.nu, nstep)
     ctrl[:, 3] = ctrl[:, 0]  # envs 0 and 3 get identical controls
-    sim = BatchedSim(model, num_envs, num_threads=2, persistent=persistent)
+    sim = BatchedSim(model, num_envs, num_threads=2, persistent=persistent, current_derived=current)
     qpos = np.empty((nstep, num_envs, model.nq))
     xpos = np.empty((nstep, num_envs, model.nbody, 3))
     sensordata = np.empty((nstep, num_envs, model.nsensordata))
@@ -147,29 +154,16 @@ def test_matches_plain_mj_step_loop(persistent):
     for env in range(num_envs):
         ref = plain_rollout(model, ctrl[:, env])
         np.testing.assert_array_equal(qpos[:, env], ref["qpos"])
-        np.testing.assert_array_equal(xpos[:, env], ref["xpos"])
-        np.testing.assert_array_equal(sensordata[:, env], ref["sensordata"])
+        derived = "cur_" if current else "lag_"
+        np.testing.assert_array_equal(xpos[:, env], ref[derived + "xpos"])
+        np.testing.assert_array_equal(sensordata[:, env], ref[derived + "sensordata"])
     np.testing.assert_array_equal(qpos[:, 0], qpos[:, 3])
     assert np.abs(qpos[-1, 0] - qpos[-1, 1]).max() > 1e-3  # different controls did act
     np.testing.assert_allclose(sim.time, nstep * H, rtol=0, atol=1e-12)
     # the named sensor slices are the site position and joint velocity
     np.testing.assert_array_equal(sim.sensor("tip_pos"), sim.site_xpos[:, 0])
+    sim.forward()
     np.testing.assert_array_equal(sim.sensor("elbow_vel")[:, 0], sim.qvel[:, 1])
-
-
-def test_lagging_derived_fields_match_mj_step():
-    model = arm_model()
-    ctrl = controls(2, model.nu, 20)
-    sim = BatchedSim(model, 2, num_threads=1, current_derived=False)
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    for k in range(20):
-        sim.step(ctrl[k])
-        data.ctrl[:] = ctrl[k, 0]
-        mujoco.mj_step(model, data)
-        # after mj_step, MjData's kinematics describe the state before the step
-        np.testing.assert_array_equal(sim.xpos[0], data.xpos)
-        np.testing.assert_array_equal(sim.qpos[0], data.qpos)
 
 
 def test_reset_subset_leaves_other_envs_untouched():
@@ -280,11 +274,12 @@ def test_free_fall_follows_semi_implicit_euler():
     assert not sim.contact_found("box_any").any()
 
 
-def test_contact_sensor_found_exactly_when_resting():
+@pytest.mark.parametrize("current", [False, True])
+def test_contact_sensor_found_exactly_when_resting(current):
     model = box_model()
     layout = contact_sensor_layout(model, "floor_box")
     assert (layout.num, layout.slot_size, layout.offsets) == (2, 4, {"found": 0, "force": 1})
-    sim = BatchedSim(model, 2, num_threads=2)
+    sim = BatchedSim(model, 2, num_threads=2, persistent=current, current_derived=current)
     sim.reset(keyframe="resting")
     sim.qpos[1, 2] = 0.3  # env 1: box dropped from 0.3 m, lands after ~0.23 s
     sim.forward()
@@ -293,9 +288,10 @@ def test_contact_sensor_found_exactly_when_resting():
     for _ in range(150):
         sim.step()
         in_air = bool(sim.qpos[1, 2] - half > 0.0)  # no margin: contact iff the box touches
-        # position-stage sensor (found, dist): the contacts of the current state
-        assert sim.contact_found("box_any").tolist() == [True, not in_air]
-        # a sensor reporting force is evaluated at the acceleration stage: the last substep's contacts
+        # by default every sensor describes the state before the last substep; with current derived
+        # fields a position-stage sensor (found, dist) describes the current state, while one reporting
+        # force is evaluated at the acceleration stage, on the last substep's contacts
+        assert sim.contact_found("box_any").tolist() == [True, not (in_air if current else was_in_air)]
         assert sim.contact_found("floor_box").tolist() == [True, not was_in_air]
         if was_in_air:
             np.testing.assert_array_equal(sim.contact_force("floor_box")[1], 0.0)
@@ -315,11 +311,12 @@ def test_contact_sensor_found_exactly_when_resting():
     )
 
 
-def test_unstable_env_is_isolated():
+@pytest.mark.parametrize("persistent", [True, False])
+def test_unstable_env_is_isolated(persistent):
     model = arm_model()
     ctrl = controls(3, model.nu, 20)
-    ref = BatchedSim(model, 3, num_threads=2)
-    sim = BatchedSim(model, 3, num_threads=2)
+    ref = BatchedSim(model, 3, num_threads=2, persistent=persistent, current_derived=persistent)
+    sim = BatchedSim(model, 3, num_threads=2, persistent=persistent, current_derived=persistent)
     for k in range(20):
         if k == 5:
             sim.qvel[1, 0] = np.nan
@@ -336,7 +333,8 @@ def test_unstable_env_is_isolated():
     assert not sim.unstable().any()
 
 
-def test_engine_error_is_recorded_per_env():
+@pytest.mark.parametrize("persistent", [True, False])
+def test_engine_error_is_recorded_per_env(persistent):
     # a tiny arena: ten overlapping boxes overflow the collision stack, ten apart do not
     bodies = "".join(
         f'<body pos="{0.3 * i} 0 1"><freejoint/><geom type="box" size=".05 .05 .05"/></body>'
@@ -346,12 +344,15 @@ def test_engine_error_is_recorded_per_env():
     model = mujoco.MjModel.from_xml_string(
         f'<mujoco><size memory="10K"/><worldbody>{floor}{bodies}</worldbody></mujoco>'
     )
-    sim = BatchedSim(model, 3, num_threads=2)
+    sim = BatchedSim(model, 3, num_threads=2, persistent=persistent, current_derived=persistent)
     sim.qpos.reshape(3, 10, 7)[1, :, 0] = 0.01 * np.arange(10)
+    stuck = sim.get_state([1])
     sim.step()  # records instead of raising
     assert sim.unstable().tolist() == [False, True, False]
     assert "out of memory" in sim.error(1) and sim.error(0) == ""
-    np.testing.assert_allclose(sim.time, [0.002, 0.0, 0.002])  # env 1 kept its state
+    sim.step()  # the others go on
+    np.testing.assert_allclose(sim.time, [0.004, 0.0, 0.004], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(sim.get_state([1]), stuck)  # env 1 kept its state
     sim.reset([1])
     assert not sim.unstable().any() and sim.error(1) == ""
     strict = BatchedSim(model, 2, num_threads=1, raise_errors=True)
@@ -393,3 +394,25 @@ def test_nstep_equals_repeated_steps():
         b.step(u)
     np.testing.assert_array_equal(a.get_state(), b.get_state())
     np.testing.assert_array_equal(a.xpos, b.xpos)
+
+
+def test_per_env_gravity_and_single_env_views():
+    model = box_model()
+    sim = BatchedSim(model, 3, num_threads=2)
+    gravity = np.array([0.0, 1.62, 9.81])  # m/s^2: none, Moon, Earth
+    sim.expand("opt.gravity")[:, 2] = -gravity
+    sim.qpos[:, 2] = 2.0
+    sim.forward()
+    nstep = 30
+    sim.step(nstep=nstep)
+    t = nstep * H
+    np.testing.assert_allclose(sim.qpos[:, 2], 2.0 - gravity * t**2 / 2 - gravity * H * t / 2, atol=1e-9)
+    # single-env views carry the env's parameters and state
+    np.testing.assert_array_equal(sim.get_model(1).opt.gravity, [0.0, 0.0, -1.62])
+    reused = sim.get_model(2, out=sim.get_model(0))
+    np.testing.assert_array_equal(reused.opt.gravity, [0.0, 0.0, -9.81])
+    data = sim.get_data(1)
+    np.testing.assert_array_equal(data.qpos, sim.qpos[1])
+    sim.forward()
+    np.testing.assert_array_equal(data.xpos, sim.xpos[1])
+    np.testing.assert_array_equal(data.qacc, sim.qacc[1])

@@ -5,14 +5,15 @@ from dydex.sim.batched import (
     STATE_SPEC,
     UNSTABLE_WARNINGS,
     BatchedSim,
-    Contact,
     step_reproduces,
 )
 from dydex.sim.contacts import (
     CONTACT_FIELDS,
     CONTACT_REDUCE,
+    Contact,
     ContactSensorLayout,
     add_contact_sensor,
+    contact_list,
     contact_sensor_layout,
 )
 
@@ -26,6 +27,7 @@ __all__ = [
     "Contact",
     "ContactSensorLayout",
     "add_contact_sensor",
+    "contact_list",
     "contact_sensor_layout",
     "step_reproduces",
 ]

@@ -5,13 +5,18 @@
 the bound output fields back, bit-identically to a loop of `mj_step` over one `MjData` per
 environment, at any thread count.
 
-Timing of derived fields. By default (`current_derived=True`) every `step` ends by recomputing the
-position and velocity stages at the new state, as `mj_step1` does, so kinematics (`xpos`, `site_xpos`,
-...), position/velocity sensors, `ncon` and position-stage contact sensors describe the current
-`qpos`/`qvel`. In a persistent batch (the default) the next step reuses those stages, so this costs
-nothing. Acceleration-stage outputs (`qacc`, `actuator_force`, `qfrc_actuator`, force/torque sensors,
-contact sensors that report force) are those of the last substep: the forces that produced the
-current state. With `current_derived=False`, all derived fields lag one substep, as after `mj_step`.
+Timing of derived fields. State fields (`qpos`, `qvel`, `time`, ...) are always current. By default
+(`current_derived=True`) every step ends with the position and velocity stages at the new state (as
+`mj_step1`), so kinematics (`xpos`, `site_xpos`, ...), position/velocity sensors, `ncon` and contact
+sensors reporting only position-stage data describe the current state. Acceleration-stage outputs
+(`qacc`, `actuator_force`, `qfrc_actuator`, force sensors, contact sensors that report force) are
+those of the last substep: the forces that produced the current state. The default persistent batch
+(one MjData per env, ~0.3 MB each for the handover scene) reuses those stages in the next step, so
+this costs nothing up to ~64 envs per batch; from ~256 envs on it measured ~25-30 % slower than
+`persistent=False, current_derived=False` (likely cache misses), which gives what `mj_step` leaves: all
+derived fields computed at the state before the last substep. `current_derived=True` without
+persistence costs ~40 %. `reset`, `set_state` and `forward` make every output current.
+See docs/benchmarks_sim.md.
 
 Failures. MuJoCo handles a diverging simulation itself: when `qpos`, `qvel` or `qacc` holds NaN, Inf
 or a value beyond `mjMAXVAL` it raises a warning and resets that simulation to the model defaults
@@ -24,14 +29,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
 
 import mujoco
 import mujoco.batch
 import numpy as np
 import numpy.typing as npt
 
-from dydex.sim.contacts import ContactSensorLayout, contact_sensor_layout
+from dydex.sim.contacts import Contact, ContactSensorLayout, contact_list, contact_sensor_layout
 
 EnvIds = npt.ArrayLike | None
 
@@ -74,19 +78,6 @@ UNSTABLE_WARNINGS: tuple[mujoco.mjtWarning, ...] = (
 _UNSTABLE_IDS = np.array([int(w) for w in UNSTABLE_WARNINGS])
 
 
-class Contact(NamedTuple):
-    """One entry of an environment's contact list (debugging view).
-
-    `dist` is the signed distance in m (negative: penetration); `force` the contact force in N in
-    the contact frame (normal, tangent 1, tangent 2), the normal pointing from geom1 to geom2.
-    """
-
-    geom1: str
-    geom2: str
-    dist: float
-    force: np.ndarray
-
-
 class BatchedSim:
     """N copies of one MjModel stepped together on CPU threads, with per-env model parameters.
 
@@ -95,9 +86,10 @@ class BatchedSim:
         num_envs: number of environments.
         num_threads: threads including the caller's; 0 for one per logical CPU.
         bind: MjData fields to bind at construction, so they are valid after every call.
-        persistent: keep one MjData per environment (memory ~ num_envs x MjData in use) so that
-            the post-step stages are reused and `get_data` returns the whole MjData.
-        current_derived: recompute position/velocity stages after each step (see module doc).
+        persistent: keep one MjData per environment instead of one per thread; makes
+            `current_derived` free, costs cache at large `num_envs`.
+        current_derived: end each step with the position/velocity stages at the new state, so
+            kinematics and position/velocity sensors are current (see the module docstring).
         raise_errors: re-raise engine errors as `mujoco.batch.SimulationError` instead of recording
             them for `unstable()`.
     """
@@ -129,7 +121,7 @@ class BatchedSim:
         self._contact_layouts: dict[str, ContactSensorLayout] = {}
         self._failed = np.zeros(self.num_envs, bool)
         self._errors: dict[int, str] = {}
-        self._scratch: tuple[mujoco.MjModel, mujoco.MjData] | None = None
+        self._scratch: mujoco.MjModel | None = None
         self._called = False
         for name in dict.fromkeys((*_REQUIRED_BIND, *bind)):
             self.data(name)
@@ -372,7 +364,8 @@ class BatchedSim:
 
         A sensor reporting only position-stage data (found, dist, pos, normal, tangent) describes the
         current state; one that also reports force, torque or velocities is evaluated with the other
-        acceleration-stage outputs, i.e. on the last substep's contacts.
+        acceleration-stage outputs, on the last substep's contacts. With `current_derived=False`,
+        every sensor describes the state before the last substep.
         """
         return self.contact_data(name, "found")[:, 0, 0] > 0
 
@@ -388,33 +381,26 @@ class BatchedSim:
 
         Runs mj_forward on a copy of the environment (its model and state); the batch is untouched.
         """
-        model, data = self._scratch_pair(env)
-        force = np.zeros(6)
-        out = []
-        for i in range(data.ncon):
-            con = data.contact[i]
-            mujoco.mj_contactForce(model, data, i, force)
-            out.append(
-                Contact(
-                    _geom_name(model, con.geom1),
-                    _geom_name(model, con.geom2),
-                    float(con.dist),
-                    force[:3].copy(),
-                )
-            )
-        return out
+        model = self._scratch_model(env)
+        data = self._batch.get_data(env)
+        mujoco.mj_forward(model, data)
+        return contact_list(model, data)
 
     # ------------------------------------------------------------------ single-env views
 
-    def get_model(self, env: int) -> mujoco.MjModel:
-        """A copy of the model with environment `env`'s per-env parameters, for rendering or mj_ calls."""
-        return self._batch.get_model(env)
+    def get_model(self, env: int, out: mujoco.MjModel | None = None) -> mujoco.MjModel:
+        """Environment `env`'s model (with its per-env parameters), for rendering or mj_ calls.
 
-    def get_data(self, env: int, forward: bool = True) -> mujoco.MjData:
-        """A new MjData holding environment `env`'s state; with `forward`, mj_forward has run on it."""
-        data = self._batch.get_data(env)
+        A new copy, or written into `out` (a model of the same sizes, e.g. an earlier result), which
+        avoids copying meshes and textures again.
+        """
+        return self._batch.get_model(env, out)
+
+    def get_data(self, env: int, forward: bool = True, out: mujoco.MjData | None = None) -> mujoco.MjData:
+        """Environment `env`'s state in a new MjData (or in `out`); with `forward`, after mj_forward."""
+        data = self._batch.get_data(env, out)
         if forward:
-            mujoco.mj_forward(self._batch.get_model(env), data)
+            mujoco.mj_forward(self._scratch_model(env), data)
         return data
 
     # ------------------------------------------------------------------ internals
@@ -469,25 +455,17 @@ class BatchedSim:
             raise ValueError(f"env ids must be in [0, {self.num_envs})")
         return ids
 
-    def _scratch_pair(self, env: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    def _scratch_model(self, env: int) -> mujoco.MjModel:
+        """A cached model holding environment `env`'s parameters, for one-off single-env calls."""
         if self._scratch is None:
-            model = copy.copy(self.model)
-            self._scratch = (model, mujoco.MjData(model))
-        model, data = self._scratch
-        self._batch.get_model(env, model)
-        self._batch.get_data(env, data)
-        mujoco.mj_forward(model, data)
-        return model, data
+            self._scratch = copy.copy(self.model)
+        return self._batch.get_model(env, self._scratch)
 
     def __repr__(self) -> str:
         return (
             f"BatchedSim(num_envs={self.num_envs}, num_threads={self.num_threads}, nq={self.model.nq}, "
             f"nv={self.model.nv}, nu={self.model.nu}, persistent={self.persistent})"
         )
-
-
-def _geom_name(model: mujoco.MjModel, geom: int) -> str:
-    return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or f"geom{geom}"
 
 
 def step_reproduces(sim: BatchedSim, ctrl: npt.ArrayLike | None = None, nstep: int = 1) -> np.ndarray:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -172,3 +173,35 @@ def contact_sensor_layout(model: mujoco.MjModel, name: str) -> ContactSensorLayo
     return ContactSensorLayout(
         name=name, adr=int(sensor.adr[0]), num=nslot, slot_size=offset, offsets=offsets, sizes=sizes
     )
+
+
+class Contact(NamedTuple):
+    """One entry of a contact list (debugging view).
+
+    `dist` is the signed distance in m (negative: penetration); `force` the contact force in N in
+    the contact frame (normal, tangent 1, tangent 2), the normal pointing from geom1 to geom2.
+    """
+
+    geom1: str
+    geom2: str
+    dist: float
+    force: np.ndarray
+
+
+def contact_list(model: mujoco.MjModel, data: mujoco.MjData) -> list[Contact]:
+    """The contacts of one MjData on which mj_forward has run, with geom names and forces."""
+    force = np.zeros(6)
+    out = []
+    for i in range(data.ncon):
+        con = data.contact[i]
+        mujoco.mj_contactForce(model, data, i, force)
+        out.append(
+            Contact(
+                _geom_name(model, con.geom1), _geom_name(model, con.geom2), float(con.dist), force[:3].copy()
+            )
+        )
+    return out
+
+
+def _geom_name(model: mujoco.MjModel, geom: int) -> str:
+    return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or f"geom{geom}"
