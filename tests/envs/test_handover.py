@@ -215,3 +215,20 @@ def test_feature_sources():
     assert obs["thrower"][:, 23].tolist() == [1.0, 1.0]  # the object is in view at the start
     with pytest.raises(ValueError, match="feature_source 'rgb' is not available"):
         make(num_envs=1, feature_source="rgb")
+
+
+def test_state_dict_round_trip_continues_bit_for_bit():
+    env = make(num_envs=3)
+    env.reset(seed=2)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        env.step(random_actions(env, rng))
+    saved = env.state_dict()
+    actions = [random_actions(env, rng) for _ in range(30)]
+    ref = [env.step(a)[0]["catcher"] for a in actions]
+    other = make(num_envs=3)
+    other.reset(seed=99)
+    other.load_state_dict(saved)
+    out = [other.step(a)[0]["catcher"] for a in actions]
+    for x, y in zip(ref, out, strict=True):
+        assert np.array_equal(x, y)

@@ -35,6 +35,17 @@ from dydex.sim.batched import BatchedSim
 
 AGENTS = ("thrower", "catcher")
 ACTION_DIM = 13
+# Model fields the domain randomiser writes per env (saved with the env's state).
+RANDOMIZED_FIELDS = (
+    "body_mass",
+    "body_inertia",
+    "geom_rgba",
+    "actuator_gainprm",
+    "actuator_biasprm",
+    "dof_damping",
+    "geom_solref",
+    "geom_friction",
+)
 FAILURES = ("object_fell", "catcher_off_target", "palms_too_close", "unintended_contact", "out_of_view")
 
 
@@ -303,6 +314,50 @@ class HandoverEnv:
             return self.state()
         finally:
             self._obs = saved
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly where the env is: physics, randomised parameters,
+        episode bookkeeping, the generator. Restored by `load_state_dict`."""
+        groups = []
+        for g in self._groups:
+            params = {}
+            for name in RANDOMIZED_FIELDS:
+                values = g.sim.batch.expanded(name)
+                if values is not None:
+                    params[name] = np.array(values)
+            groups.append({"state": g.sim.get_state(), "params": params})
+        arrays = {k: getattr(self, k).copy() for k in ("episode_length", "target", "hit", "history", "background_noise")}
+        return {
+            "groups": groups,
+            "arrays": arrays,
+            "obs_bias": {a: v.copy() for a, v in self.obs_bias.items()},
+            "action_bias": {a: v.copy() for a, v in self.action_bias.items()},
+            "obs": None if self._obs is None else {a: v.copy() for a, v in self._obs.items()},
+            "rng": self.rng.bit_generator.state,
+            "unstable_count": self.unstable_count,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a `state_dict` taken from an env of the same config."""
+        if len(state["groups"]) != len(self._groups):
+            raise ValueError(
+                f"state_dict holds {len(state['groups'])} object groups, this env has {len(self._groups)}: "
+                "it was saved from an env with other objects or num_envs"
+            )
+        for g, saved in zip(self._groups, state["groups"], strict=True):
+            for name, values in saved["params"].items():
+                g.sim.expand(name)[...] = values
+            if saved["params"]:
+                g.sim.set_const()
+            g.sim.set_state(saved["state"])
+        for k, v in state["arrays"].items():
+            getattr(self, k)[...] = v
+        for a in AGENTS:
+            self.obs_bias[a][...] = state["obs_bias"][a]
+            self.action_bias[a][...] = state["action_bias"][a]
+        self._obs = None if state["obs"] is None else {a: v.copy() for a, v in state["obs"].items()}
+        self.rng.bit_generator.state = state["rng"]
+        self.unstable_count = state["unstable_count"]
 
     def close(self) -> None:
         self._groups.clear()

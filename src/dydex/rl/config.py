@@ -1,0 +1,167 @@
+"""Training configuration: MAPPO hyperparameters and the two profiles, `paper` and `cpu`."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dydex.envs.config import EnvConfig, RandomizationConfig
+
+ALGOS = ("mappo", "ppo")
+
+
+@dataclass(frozen=True)
+class MAPPOConfig:
+    """Human-regularised MAPPO with the hybrid advantage (paper §III-C, Algorithm 1)."""
+
+    hidden: tuple[int, ...] = (512, 512, 512)
+    """Hidden layer sizes of every actor and critic (ELU)."""
+    gamma: float = 0.995
+    """Discount factor."""
+    lam: float = 0.95
+    """GAE lambda."""
+    clip: float = 0.2
+    """PPO clip range epsilon (policy ratio and value clipping)."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    epochs: int = 8
+    """Passes over each rollout (K)."""
+    minibatch_size: int = 4096
+    """Samples per gradient step (B)."""
+    rollout_steps: int = 32
+    """Control steps per env per iteration (T)."""
+    entropy_coef: float = 0.0
+    """Weight of the policies' entropy bonus."""
+    value_coef: float = 1.0
+    """Weight of the value loss."""
+    max_grad_norm: float = 1.0
+    """Gradient-norm clip per agent."""
+    init_std: float = 0.5
+    """Initial standard deviation of the Gaussian policies (normalised action units)."""
+    hybrid_advantage: bool = True
+    """Use Eq. 14's hybrid advantage; False: plain GAE."""
+    beta1: float = 0.01
+    """Weight of the internal advantage min(V(s') - V(s), 0)."""
+    beta2: float = 0.001
+    """Weight of the N(0, 1) advantage noise."""
+    lambda_reg: float = 0.2
+    """Human regularisation weight (Eq. 13); 0 turns it off."""
+    human_policy: Path | None = None
+    """Checkpoint of the human policy pi* (`dydex bc train`); required when lambda_reg > 0."""
+    algo: str = "mappo"
+    """"mappo": two agents (CTDE); "ppo": one agent on both arms (the w/o multi-agent ablation)."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "lam": 0.0 <= self.lam <= 1.0,
+            "clip": self.clip > 0.0,
+            "lr": self.lr > 0.0,
+            "epochs": self.epochs >= 1,
+            "minibatch_size": self.minibatch_size >= 1,
+            "rollout_steps": self.rollout_steps >= 1,
+            "entropy_coef": self.entropy_coef >= 0.0,
+            "value_coef": self.value_coef >= 0.0,
+            "max_grad_norm": self.max_grad_norm > 0.0,
+            "init_std": self.init_std > 0.0,
+            "beta1": self.beta1 >= 0.0,
+            "beta2": self.beta2 >= 0.0,
+            "lambda_reg": 0.0 <= self.lambda_reg <= 1.0,
+        }
+        allowed = {
+            "gamma": "[0, 1]",
+            "lam": "[0, 1]",
+            "lambda_reg": "[0, 1]",
+            "epochs": ">= 1",
+            "minibatch_size": ">= 1",
+            "rollout_steps": ">= 1",
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(
+                    f"MAPPOConfig.{name} must be {allowed.get(name, '> 0 (>= 0 for weights)')}, got {getattr(self, name)}"
+                )
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(
+                f"MAPPOConfig.hidden must be a non-empty tuple of positive sizes, got {self.hidden}"
+            )
+        if self.algo not in ALGOS:
+            raise ValueError(f"MAPPOConfig.algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.human_policy is not None and not Path(self.human_policy).exists():
+            raise ValueError(f"MAPPOConfig.human_policy: no such file {self.human_policy}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run: env, algorithm, budget, logging."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The environment."""
+    algo: MAPPOConfig = field(default_factory=MAPPOConfig)
+    """The algorithm."""
+    profile: str = "custom"
+    """Name of the profile this config came from (recorded in the run name)."""
+    seed: int = 0
+    """Seed of the env, the networks' initialisation and the sampling."""
+    iterations: int = 100
+    """Training iterations (rollout + update)."""
+    time_budget_s: float = 0.0
+    """Stop after this many seconds of wall-clock (0: no limit); a checkpoint is written at the end."""
+    checkpoint_every: int = 25
+    """Write a checkpoint every this many iterations (and at the end)."""
+    log_dir: Path = Path("runs")
+    """Parent directory of run directories."""
+    run_name: str = ""
+    """Run directory name; empty: `{task}__{profile}__{seed}__{time}`."""
+    resume: Path | None = None
+    """A run directory to continue from its last checkpoint."""
+    device: str = "cpu"
+    """torch device."""
+    torch_threads: int = 0
+    """torch intra-op threads (0: torch's default)."""
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ValueError(f"TrainConfig.iterations must be >= 0, got {self.iterations}")
+        if self.checkpoint_every < 1:
+            raise ValueError(f"TrainConfig.checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        if self.time_budget_s < 0:
+            raise ValueError(f"TrainConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+        if self.resume is not None and not (Path(self.resume) / "checkpoint.pt").exists():
+            raise ValueError(f"TrainConfig.resume: no checkpoint.pt in {self.resume}")
+
+
+def paper_profile() -> TrainConfig:
+    """The paper's Table "Hyperparameters" exactly (3x512 ELU, gamma 0.995, lambda 0.95, clip 0.2,
+    lr 1e-4, 8 epochs, minibatch 4096, decimation 2), with its randomisation."""
+    return TrainConfig(
+        env=EnvConfig(num_envs=512, objects="train", decimation=2),
+        algo=MAPPOConfig(),
+        profile="paper",
+        iterations=10000,
+    )
+
+
+def cpu_profile() -> TrainConfig:
+    """What trains best on a 2-core laptop (sizes chosen from measurements in docs/results.md)."""
+    return TrainConfig(
+        env=EnvConfig(num_envs=64, objects="train", decimation=2, randomization=RandomizationConfig()),
+        algo=MAPPOConfig(
+            hidden=(256, 256, 128), lr=3e-4, epochs=5, minibatch_size=1024, rollout_steps=32, init_std=0.3
+        ),
+        profile="cpu",
+        iterations=20000,
+        checkpoint_every=20,
+        # One torch thread: the env's simulation threads and torch's OpenMP threads otherwise contend
+        # for the 2 cores (measured: the update took 12 s per iteration with torch's default, 0.65 s with 1).
+        torch_threads=1,
+    )
+
+
+PROFILES = {"paper": paper_profile, "cpu": cpu_profile}
+
+
+def with_overrides(cfg: TrainConfig, **changes) -> TrainConfig:
+    """A copy of `cfg` with top-level fields replaced (validation re-runs)."""
+    return dataclasses.replace(cfg, **changes)

@@ -1,0 +1,376 @@
+"""`dydex train`: collect rollouts from the batched env and update the agents, with logs,
+atomic checkpoints, exact resume and optional torch.distributed data parallelism.
+
+Example:
+    dydex train --profile cpu --iterations 200
+    dydex train --resume runs/handover__cpu__0__20261212-190000
+    torchrun --nproc-per-node 2 -m dydex.cli train --profile cpu   # gloo on CPU, nccl on GPU
+
+A run directory `{task}__{profile}__{seed}__{time}` holds `config.json` (the resolved config),
+`progress.csv`, TensorBoard event files and `checkpoint.pt` (rewritten atomically: written to a
+temporary file, then renamed). `--resume` restores networks, optimisers, normalisers, the env's
+full state and every generator, so the next iteration is the one the killed run would have run.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dydex.envs.adapters import joint_observation, split_action
+from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
+from dydex.rl import distributed as dist
+from dydex.rl.config import TrainConfig
+from dydex.rl.mappo import Agent, AgentSpec, Batch, compute_advantages, update
+
+TASK = "handover"
+# Layout of HandoverEnv.state(): thrower obs (24), catcher obs (64), qdot x2 (26), p_obj (3), v_obj (3).
+_P_OBJ = slice(24 + 64 + 26, 24 + 64 + 26 + 3)
+
+
+def _jsonable(obj):
+    if dataclasses.is_dataclass(obj):
+        return {k: _jsonable(v) for k, v in dataclasses.asdict(obj).items()}
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def human_obs(state: torch.Tensor) -> torch.Tensor:
+    """o* = (q_throw, p_target, p_obj) of the human policy, from the critic state. Shape: (..., 19)."""
+    return torch.cat([state[..., :16], state[..., _P_OBJ]], dim=-1)
+
+
+class Trainer:
+    """One training run (one process of it, under torchrun)."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.rank, self.world = dist.setup()
+        self.cfg = cfg
+        algo = cfg.algo
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)  # identical initial networks on every rank
+        self.env = HandoverEnv(cfg.env, seed=cfg.seed + 1000 * self.rank)
+        env = self.env
+        state_dim = env.state_space.shape[0]
+        if algo.algo == "mappo":
+            specs = [AgentSpec(a, env.observation_spaces[a].shape[0], 13, state_dim) for a in AGENTS]
+        else:
+            obs_dim = sum(env.observation_spaces[a].shape[0] for a in AGENTS)
+            specs = [AgentSpec("agent", obs_dim, 26, state_dim)]
+        self.agents = {s.name: Agent(s, algo) for s in specs}
+        dist.broadcast_parameters(self.agents.values())
+        self.generator = torch.Generator().manual_seed(cfg.seed + 7919 * self.rank)
+        self.human = None
+        self.lambda_reg = algo.lambda_reg
+        if algo.lambda_reg > 0 and algo.human_policy is not None:
+            from dydex.policies.human import load_human_policy
+
+            self.human = load_human_policy(algo.human_policy)
+        elif algo.lambda_reg > 0:
+            self.lambda_reg = 0.0
+            self._say("human regularisation off: lambda_reg > 0 but no --algo.human-policy checkpoint given")
+        self.iteration = 0
+        self.samples = 0
+        self.elapsed = 0.0
+        self.run_dir = self._make_run_dir()
+        self._obs = None
+        self._episode_return = np.zeros(env.num_envs)
+
+    # ------------------------------------------------------------------ setup
+
+    def _say(self, msg: str) -> None:
+        if self.rank == 0:
+            print(msg, flush=True)
+
+    def _make_run_dir(self) -> Path:
+        cfg = self.cfg
+        if cfg.resume is not None:
+            return Path(cfg.resume)
+        name = cfg.run_name or f"{TASK}__{cfg.profile}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir = Path(cfg.log_dir) / name
+        if self.rank == 0:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            resolved = _jsonable(cfg) | {"world_size": self.world, "lambda_reg_effective": self.lambda_reg}
+            (run_dir / "config.json").write_text(json.dumps(resolved, indent=2))
+        return run_dir
+
+    # ------------------------------------------------------------------ acting
+
+    def _agent_obs(self, obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        if self.cfg.algo.algo == "mappo":
+            return {a: torch.as_tensor(obs[a], dtype=torch.float32) for a in AGENTS}
+        return {"agent": torch.as_tensor(joint_observation(obs), dtype=torch.float32)}
+
+    def _env_actions(self, actions: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
+        if self.cfg.algo.algo == "mappo":
+            return {a: actions[a].numpy().astype(np.float64) for a in AGENTS}
+        return split_action(actions["agent"].numpy().astype(np.float64))
+
+    def collect(self) -> tuple[dict, dict]:
+        """One rollout of T steps. Returns per-agent tensors (T, N, ...) and episode statistics."""
+        env, T, N = self.env, self.cfg.algo.rollout_steps, self.env.num_envs
+        if self._obs is None:
+            self._obs = env._obs if env._obs is not None else env.reset()
+        names = list(self.agents)
+        buf = {a: {"obs": [], "actions": [], "log_probs": []} for a in names}
+        states, next_states, rewards, terms, truncs = [], [], [], [], []
+        episodes = {"success": 0, "hit": 0, "count": 0, "return": [], "length": []}
+        fails = dict.fromkeys(FAILURES, 0)
+        reward_terms: dict[str, float] = {}
+        timing = {"sim": 0.0, "inference": 0.0}
+        unstable = 0
+        for _ in range(T):
+            t0 = time.perf_counter()
+            obs_t = self._agent_obs(self._obs)
+            state = torch.as_tensor(env.state(), dtype=torch.float32)
+            actions = {}
+            with torch.no_grad():
+                for a in names:
+                    d = self.agents[a].actor.distribution(obs_t[a])
+                    act = d.loc + d.scale * torch.randn(d.loc.shape, generator=self.generator)
+                    actions[a] = act
+                    buf[a]["obs"].append(obs_t[a])
+                    buf[a]["actions"].append(act)
+                    buf[a]["log_probs"].append(d.log_prob(act).sum(-1))
+            t1 = time.perf_counter()
+            obs, rew, term, trunc, info = env.step(self._env_actions(actions))
+            t2 = time.perf_counter()
+            done = info["done"]
+            nxt = env.state()
+            if done.any():
+                nxt[done] = info["final_state"][done]
+            states.append(state)
+            next_states.append(torch.as_tensor(nxt, dtype=torch.float32))
+            rewards.append(torch.as_tensor(rew["thrower"], dtype=torch.float32))
+            terms.append(torch.as_tensor(term["thrower"]))
+            truncs.append(torch.as_tensor(trunc["thrower"]))
+            self._episode_return += rew["thrower"]
+            if done.any():
+                episodes["count"] += int(done.sum())
+                episodes["success"] += int(info["success"][done].sum())
+                episodes["hit"] += int(info["hit"][done].sum())
+                episodes["return"] += self._episode_return[done].tolist()
+                episodes["length"] += info["episode_length"][done].tolist()
+                self._episode_return[done] = 0.0
+            for k, v in info["failures"].items():
+                fails[k] += v
+            for k, v in info["reward_terms"].items():
+                reward_terms[k] = reward_terms.get(k, 0.0) + float(v.mean()) / T
+            unstable += info["unstable"]
+            self._obs = obs
+            timing["inference"] += t1 - t0
+            timing["sim"] += t2 - t1
+        rollout = {
+            "states": torch.stack(states),
+            "next_states": torch.stack(next_states),
+            "rewards": torch.stack(rewards),
+            "terminated": torch.stack(terms).float(),
+            "truncated": torch.stack(truncs).float(),
+            "agents": {a: {k: torch.stack(v) for k, v in buf[a].items()} for a in names},
+        }
+        self.samples += T * N * self.world
+        stats = {
+            "episodes": episodes,
+            "failures": fails,
+            "reward_terms": reward_terms,
+            "timing": timing,
+            "unstable": unstable,
+        }
+        return rollout, stats
+
+    # ------------------------------------------------------------------ learning
+
+    def learn(self, rollout: dict) -> dict[str, float]:
+        """Normalisers, advantages and the PPO update for every agent."""
+        algo = self.cfg.algo
+        reduce = dist.allreduce_sum if self.world > 1 else None
+        out: dict[str, float] = {}
+        states, next_states = rollout["states"], rollout["next_states"]
+        for name, agent in self.agents.items():
+            data = rollout["agents"][name]
+            # Normalisers first (observations, states), so acting and learning use the same statistics.
+            agent.actor.obs_norm.update(data["obs"], reduce)
+            agent.critic.state_norm.update(states, reduce)
+            values, adv, returns = compute_advantages(
+                agent,
+                algo,
+                states,
+                next_states,
+                rollout["rewards"],
+                rollout["terminated"],
+                rollout["truncated"],
+                self.generator,
+            )
+            norm = agent.critic.value_norm
+            norm.update(returns.reshape(-1, 1), reduce)
+            with torch.no_grad():
+                values_n = agent.critic(states.reshape(-1, states.shape[-1]))
+            returns_n = norm(returns.reshape(-1, 1)).squeeze(-1)
+            flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
+            regularised = self.human is not None and name in ("thrower", "agent")
+            batch = Batch(
+                obs=flat(data["obs"]),
+                state=flat(states),
+                actions=flat(data["actions"]),
+                log_probs=flat(data["log_probs"]),
+                values=values_n,
+                returns=returns_n,
+                advantages=flat(adv),
+                human_obs=flat(human_obs(states)) if name in ("thrower", "agent") else None,
+            )
+            stats = update(
+                agent,
+                algo,
+                batch,
+                self.generator,
+                human_policy=self.human if regularised else None,
+                lambda_reg=self.lambda_reg,
+                human_dims=13,
+                allreduce=dist.allreduce_mean_grads if self.world > 1 else None,
+            )
+            for k, v in stats.items():
+                out[f"losses/{name}/{k}"] = v
+            out[f"policy/{name}/std"] = agent.actor.log_std.exp().mean().item()
+            out[f"policy/{name}/value_mean"] = values.mean().item()
+        return out
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def checkpoint_state(self) -> dict:
+        return {
+            "iteration": self.iteration,
+            "samples": self.samples,
+            "elapsed": self.elapsed,
+            "agents": {a: ag.state_dict() for a, ag in self.agents.items()},
+            "optimizers": {a: ag.optimizer.state_dict() for a, ag in self.agents.items()},
+            "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "env": self.env.state_dict(),
+            "obs": self._obs,
+            "episode_return": self._episode_return.copy(),
+        }
+
+    def save(self) -> Path:
+        """Write `checkpoint.pt` atomically (rank 0; other ranks' env states are not kept)."""
+        path = self.run_dir / "checkpoint.pt"
+        if self.rank == 0:
+            tmp = path.with_suffix(".pt.tmp")
+            torch.save(self.checkpoint_state(), tmp)
+            os.replace(tmp, path)
+        return path
+
+    def load(self, path: Path) -> None:
+        ckpt = torch.load(path, weights_only=False)
+        for a, ag in self.agents.items():
+            ag.load_state_dict(ckpt["agents"][a])
+            ag.optimizer.load_state_dict(ckpt["optimizers"][a])
+        self.generator.set_state(ckpt["generator"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        self.env.load_state_dict(ckpt["env"])
+        self._obs = ckpt["obs"]
+        self._episode_return = ckpt["episode_return"]
+        self.iteration, self.samples, self.elapsed = ckpt["iteration"], ckpt["samples"], ckpt["elapsed"]
+
+    # ------------------------------------------------------------------ loop
+
+    def train(self) -> Path:
+        """Run until `iterations` (or the time budget) and return the run directory."""
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        if cfg.resume is not None:
+            self.load(Path(cfg.resume) / "checkpoint.pt")
+        logger = _Logger(self.run_dir) if self.rank == 0 else None
+        bar = tqdm(total=cfg.iterations, initial=self.iteration, disable=self.rank != 0, dynamic_ncols=True)
+        start = time.perf_counter() - self.elapsed
+        while self.iteration < cfg.iterations:
+            t0 = time.perf_counter()
+            rollout, stats = self.collect()
+            t1 = time.perf_counter()
+            metrics = self.learn(rollout)
+            t2 = time.perf_counter()
+            self.iteration += 1
+            self.elapsed = time.perf_counter() - start
+            ep = stats["episodes"]
+            n_ep = max(ep["count"], 1)
+            metrics |= {
+                "charts/success_rate": ep["success"] / n_ep,
+                "charts/hit_rate": ep["hit"] / n_ep,
+                "charts/episodes": ep["count"],
+                "charts/episode_return": float(np.mean(ep["return"])) if ep["return"] else float("nan"),
+                "charts/episode_length": float(np.mean(ep["length"])) if ep["length"] else float("nan"),
+                "charts/samples": self.samples,
+                "charts/wall_clock_s": self.elapsed,
+                "perf/fps": cfg.algo.rollout_steps * self.env.num_envs * self.world / (t2 - t0),
+                "perf/sim_s": stats["timing"]["sim"],
+                "perf/inference_s": stats["timing"]["inference"],
+                "perf/update_s": t2 - t1,
+                "env/unstable": stats["unstable"],
+            }
+            metrics |= {f"reward/{k}": v for k, v in stats["reward_terms"].items()}
+            metrics |= {f"failure/{k}": v / n_ep for k, v in stats["failures"].items()}
+            if logger is not None:
+                logger.log(self.iteration, metrics)
+            bar.update(1)
+            bar.set_postfix(
+                sps=f"{metrics['perf/fps']:.0f}",
+                success=f"{metrics['charts/success_rate']:.2f}",
+                hit=f"{metrics['charts/hit_rate']:.2f}",
+            )
+            out_of_time = cfg.time_budget_s > 0 and self.elapsed >= cfg.time_budget_s
+            if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.iterations or out_of_time:
+                self.save()
+            if out_of_time:
+                break
+        bar.close()
+        if logger is not None:
+            logger.close()
+        self.save()
+        return self.run_dir
+
+
+class _Logger:
+    """TensorBoard events and a CSV with one row per iteration."""
+
+    def __init__(self, run_dir: Path) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(run_dir))
+        self.path = run_dir / "progress.csv"
+        self._fields: list[str] | None = None
+        if self.path.exists():
+            with self.path.open() as f:
+                header = f.readline().strip()
+            self._fields = header.split(",") if header else None
+
+    def log(self, iteration: int, metrics: dict[str, float]) -> None:
+        for k, v in metrics.items():
+            self.writer.add_scalar(k, v, iteration)
+        row = {"iteration": iteration} | metrics
+        if self._fields is None:
+            self._fields = list(row)
+            with self.path.open("w", newline="") as f:
+                csv.DictWriter(f, self._fields).writeheader()
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self._fields, extrasaction="ignore").writerow(row)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Library entry point of `dydex train`."""
+    return Trainer(cfg).train()
