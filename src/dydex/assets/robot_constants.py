@@ -28,8 +28,8 @@ TORSO_HALF = (0.11, 0.16, 0.25)  # half depth, half width, half height of the ch
 HEAD_CENTER = (0.0, 0.0, 1.62)
 HEAD_RADIUS = 0.10
 CAMERA_POS = (0.09, 0.0, 1.64)  # between the eyes
-CAMERA_PITCH = 50.0 * DEG  # look down below the horizon at the space in front of the chest
-CAMERA_FOVY = 64.0  # degrees; wide enough to see both palms and the arc between them
+CAMERA_PITCH = 45.0 * DEG  # look down below the horizon at the space in front of the chest
+CAMERA_FOVY = 78.0  # degrees; sees both palms and arcs up to ~0.4 m above them
 CAMERA_RESOLUTION = (96, 96)  # default head-camera image (width, height)
 
 # --- Arm segments.

@@ -1,0 +1,81 @@
+"""The trainer: learning progress, exact resume, data-parallel replicas."""
+
+import csv
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from dydex.envs.config import EnvConfig, RandomizationConfig
+from dydex.rl.config import MAPPOConfig, TrainConfig
+from dydex.rl.trainer import Trainer, train
+
+
+def tiny(tmp_path, **kw) -> TrainConfig:
+    env = EnvConfig(num_envs=8, objects="cube", num_threads=1, randomization=RandomizationConfig(enabled=False))
+    algo = MAPPOConfig(hidden=(32, 32), epochs=2, minibatch_size=128, rollout_steps=16, lambda_reg=0.0, lr=1e-3)
+    base = {"env": env, "algo": algo, "iterations": 3, "log_dir": tmp_path, "checkpoint_every": 1, "torch_threads": 1}
+    return TrainConfig(**(base | kw))
+
+
+def _params(trainer):
+    return {f"{a}.{k}": v.clone() for a, ag in trainer.agents.items() for k, v in ag.state_dict().items()}
+
+
+def test_resume_reproduces_the_next_iteration_exactly(tmp_path):
+    full = Trainer(tiny(tmp_path, iterations=3, run_name="full"))
+    full.train()
+    killed = Trainer(tiny(tmp_path, iterations=2, run_name="killed"))
+    killed.train()
+    resumed = Trainer(tiny(tmp_path, iterations=3, resume=tmp_path / "killed"))
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    rows = list(csv.DictReader((tmp_path / "killed" / "progress.csv").open()))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert (tmp_path / "killed" / "config.json").exists()
+
+
+def test_short_training_improves_the_return(tmp_path):
+    cfg = tiny(
+        tmp_path,
+        iterations=25,
+        run_name="learn",
+        env=EnvConfig(
+            num_envs=16, objects="cube", num_threads=1, episode_length_s=0.5, randomization=RandomizationConfig(enabled=False)
+        ),
+        algo=MAPPOConfig(hidden=(64, 64), epochs=4, minibatch_size=256, rollout_steps=30, lambda_reg=0.0, lr=1e-3, init_std=0.5),
+        checkpoint_every=100,
+    )
+    run = train(cfg)
+    rows = list(csv.DictReader((run / "progress.csv").open()))
+    first = sum(float(r["charts/episode_return"]) for r in rows[:5]) / 5
+    last = sum(float(r["charts/episode_return"]) for r in rows[-5:]) / 5
+    assert last > first + 0.5, (first, last)
+
+
+@pytest.mark.skipif(shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None, reason="no torchrun")
+def test_two_process_run_keeps_replicas_identical(tmp_path):
+    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent))
+    worker = Path(__file__).with_name("dist_worker.py")
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    subprocess.run(
+        [torchrun, "--standalone", "--nproc-per-node", "2", str(worker), str(tmp_path)],
+        check=True,
+        env=env,
+        timeout=240,
+        capture_output=True,
+    )
+    a = torch.load(tmp_path / "rank0.pt")
+    b = torch.load(tmp_path / "rank1.pt")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    # The ranks stepped different envs (different seeds), so their data differed.
+    assert not torch.equal(torch.load(tmp_path / "obs0.pt"), torch.load(tmp_path / "obs1.pt"))
