@@ -176,19 +176,28 @@ def build_robot(spec: mujoco.MjSpec) -> RobotSpec:
     spec.compiler.degree = False
     static = {"contype": C.COL_STATIC, "conaffinity": C.COL_ARM | C.COL_HAND, "rgba": [0.6, 0.62, 0.66, 1]}
     torso = spec.worldbody.add_body(name="torso", pos=[0.0, 0.0, 0.0])
-    hx, hy, hz = C.TORSO_HALF
+    chest_top = C.SHOULDER_Z + 0.02
+    cx, cy, cz = C.CHEST_HALF
     torso.add_geom(
         name="torso",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        pos=[-0.02, 0.0, C.SHOULDER_Z - hz + 0.02],
-        size=[hx, hy, hz],
+        pos=[-0.02, 0.0, chest_top - cz],
+        size=[cx, cy, cz],
+        **static,
+    )
+    wx, wy, wz = C.WAIST_HALF
+    torso.add_geom(
+        name="waist",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=[-0.03, 0.0, chest_top - 2 * cz - wz],
+        size=[wx, wy, wz],
         **static,
     )
     torso.add_geom(
         name="pelvis",
         type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-        fromto=[-0.02, -0.12, C.PELVIS_Z, -0.02, 0.12, C.PELVIS_Z],
-        size=[0.10, 0, 0],
+        fromto=[-0.03, -C.PELVIS_HALF_WIDTH, C.PELVIS_Z, -0.03, C.PELVIS_HALF_WIDTH, C.PELVIS_Z],
+        size=[C.PELVIS_RADIUS, 0, 0],
         **static,
     )
     torso.add_geom(

@@ -24,7 +24,12 @@ LATERAL = {"right": -1.0, "left": 1.0}
 PELVIS_Z = 0.95
 SHOULDER_Z = 1.43
 SHOULDER_Y = 0.19
-TORSO_HALF = (0.11, 0.16, 0.25)  # half depth, half width, half height of the chest box
+CHEST_HALF = (0.11, 0.16, 0.12)  # half depth, half width, half height of the chest box (top at the shoulders)
+# The waist is narrower than the chest, as a person's is: room for the elbows and forearms when
+# the hands work in front of the body.
+WAIST_HALF = (0.095, 0.115, 0.14)
+PELVIS_RADIUS = 0.09
+PELVIS_HALF_WIDTH = 0.10
 HEAD_CENTER = (0.0, 0.0, 1.62)
 HEAD_RADIUS = 0.10
 CAMERA_POS = (0.09, 0.0, 1.64)  # between the eyes

@@ -116,6 +116,9 @@ class TrainConfig:
     """Run directory name; empty: `{task}__{profile}__{seed}__{time}`."""
     resume: Path | None = None
     """A run directory to continue from its last checkpoint."""
+    init_from: Path | None = None
+    """A checkpoint (`checkpoint.pt`) whose networks and normalisers start this run (a warm start:
+    fresh env, optimiser and counters)."""
     device: str = "cpu"
     """torch device."""
     torch_threads: int = 0
@@ -128,6 +131,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.checkpoint_every must be >= 1, got {self.checkpoint_every}")
         if self.time_budget_s < 0:
             raise ValueError(f"TrainConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+        if self.init_from is not None and not Path(self.init_from).is_file():
+            raise ValueError(f"TrainConfig.init_from: no such checkpoint file {self.init_from}")
         if self.resume is not None and not (Path(self.resume) / "checkpoint.pt").exists():
             raise ValueError(f"TrainConfig.resume: no checkpoint.pt in {self.resume}")
 

@@ -71,6 +71,14 @@ class Trainer:
             obs_dim = sum(env.observation_spaces[a].shape[0] for a in AGENTS)
             specs = [AgentSpec("agent", obs_dim, 26, state_dim)]
         self.agents = {s.name: Agent(s, algo) for s in specs}
+        if cfg.init_from is not None and cfg.resume is None:
+            saved = torch.load(cfg.init_from, weights_only=False)["agents"]
+            if set(saved) != set(self.agents):
+                raise ValueError(
+                    f"TrainConfig.init_from holds agents {sorted(saved)}, this run trains {sorted(self.agents)}"
+                )
+            for name, agent in self.agents.items():
+                agent.load_state_dict(saved[name])
         dist.broadcast_parameters(self.agents.values())
         self.generator = torch.Generator().manual_seed(cfg.seed + 7919 * self.rank)
         self.human = None
