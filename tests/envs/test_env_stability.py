@@ -60,3 +60,22 @@ def test_random_actions_1e5_env_steps(record_property) -> None:
     record_property("stability", summary)
     record_property("unstable_resets", unstable)
     env.close()
+
+
+def test_diverged_simulation_is_reported_not_propagated() -> None:
+    """A simulation driven to NaN ends its episode unrewarded and counted; nothing non-finite leaks out."""
+    env = HandoverEnv(EnvConfig(num_envs=2, objects="cube", num_threads=1), seed=0)
+    env.reset(seed=0)
+    sim = env._groups[0].sim  # the only object batch; the env exposes no public handle to its physics
+    sim.qvel[0] = np.nan  # MuJoCo flags the bad state and resets this simulation inside mj_step
+    hold = {a: np.zeros((2, 13)) for a in env.possible_agents}
+    obs, rewards, terminated, truncated, info = env.step(hold)
+    assert info["unstable"] == 1 and env.unstable_count == 1
+    assert terminated["thrower"][0] and not terminated["thrower"][1]
+    assert rewards["thrower"][0] == 0.0
+    for a in env.possible_agents:
+        _finite(f"obs[{a}]", obs[a], 0)
+        _finite(f"final_obs[{a}]", info["final_obs"][a], 0)
+    _finite("state", env.state(), 0)
+    _finite("final_state", info["final_state"], 0)
+    assert not sim.unstable().any()  # the diverged env was reset by the env

@@ -153,11 +153,11 @@ class _PerObjectEnvs:
     def __init__(self, cfg: EnvConfig, seed: int | None) -> None:
         self.objects = resolve_objects(cfg.objects)
         self.envs = [HandoverEnv(replace(cfg, num_envs=1, objects=_one_object(o))) for o in self.objects]
+        # Per env, the first obs of the episode it auto-started on its last step, until it steps again.
+        self._started: list[dict[str, np.ndarray] | None] = []
         self.reseed(seed)
         self.active = 0
         self.final_state: np.ndarray | None = None
-        # The first obs of the episode each env auto-started on its last step, until it steps again.
-        self._started: list[dict[str, np.ndarray] | None] = [None] * len(self.envs)
         self._renderer = None
 
     @property
@@ -198,6 +198,8 @@ class _PerObjectEnvs:
         terminated, truncated (bool), info (python scalars; see `_info`).
         """
         batched = {a: np.asarray(actions[a], dtype=np.float64)[None] for a in AGENTS if a in actions}
+        # Stepping on after an episode's end (without reset) continues the episode the env started.
+        self._started[self.active] = self.final_state = None
         obs, rewards, terminated, truncated, info = self.env.step(batched)
         done = bool(info["done"][0])
         if done:

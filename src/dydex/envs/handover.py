@@ -152,11 +152,22 @@ class HandoverEnv:
         self.background_noise = np.zeros(n, dtype=bool)
         self.unstable_count = 0
         self._obs: dict[str, np.ndarray] | None = None
+        self._cache: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ gathering
 
     def _gather(self, field: str, cols=None) -> np.ndarray:
-        """A bound sim field for all envs in global order. Shape: (num_envs, ...)."""
+        """A bound sim field for all envs in global order. Shape: (num_envs, ...).
+
+        Inside `step`, between the physics and the resets, each field is gathered once.
+        """
+        if self._cache is not None and cols is None:
+            if field not in self._cache:
+                self._cache[field] = self._gather_now(field)
+            return self._cache[field]
+        return self._gather_now(field, cols)
+
+    def _gather_now(self, field: str, cols=None) -> np.ndarray:
         first = self._groups[0].sim.data(field)
         shape = first.shape[1:] if cols is None else first[:, cols].shape[1:]
         out = np.empty((self.num_envs, *shape))
@@ -205,7 +216,9 @@ class HandoverEnv:
 
     def state(self) -> np.ndarray:
         """Critic state (Eq. 4). Shape: (num_envs, 120)."""
-        obs = self._obs if self._obs is not None else self._observations()
+        if self._obs is None:
+            raise RuntimeError("HandoverEnv.state() needs the observations: call reset() first")
+        obs = self._obs
         qvel = self._gather("qvel")
         parts = [obs["thrower"], obs["catcher"]]
         parts += [qvel[:, self._idx[a].qvel] for a in AGENTS]
@@ -224,6 +237,7 @@ class HandoverEnv:
         ctrl = self._actions_to_ctrl(actions)
         for g in self._groups:
             g.sim.step(ctrl[g.env_ids], nstep=self.cfg.decimation)
+        self._cache = {}
         self.episode_length += 1
 
         unstable = np.zeros(self.num_envs, dtype=bool)
@@ -251,7 +265,12 @@ class HandoverEnv:
         )
         reward = sum(terms.values())
 
-        failures = self.failure_masks(obj_pos, catcher_palm, thrower_palm, f_geo)
+        # A diverged env was reset by MuJoCo to the model defaults: its state says nothing about the
+        # task, so it counts as unstable only, with zero reward.
+        failures = {
+            k: v & ~unstable
+            for k, v in self.failure_masks(obj_pos, catcher_palm, thrower_palm, f_geo).items()
+        }
         failed = np.zeros(self.num_envs, dtype=bool)
         for mask in failures.values():
             failed |= mask
@@ -259,6 +278,7 @@ class HandoverEnv:
         truncated = (self.episode_length >= self.max_episode_length) & ~terminated
         thrower_contact = self._sensor(Scene.hand_object_sensor("thrower")) > 0
         success = truncated & contact_left & ~thrower_contact
+        terms = {k: np.where(unstable, 0.0, v) for k, v in terms.items()}
         reward = np.where(unstable, 0.0, reward)
 
         obs = self._observations()
@@ -278,11 +298,13 @@ class HandoverEnv:
             info["final_obs"] = {a: o.copy() for a, o in obs.items()}
             info["final_state"] = self.state_from(obs)
             ids = np.flatnonzero(done)
+            self._cache = None
             self._reset_idx(ids)
             fresh = self._observations()
             for a in AGENTS:
                 obs[a][ids] = fresh[a][ids]
         self._obs = obs
+        self._cache = None
         rewards = {a: reward.copy() for a in AGENTS}
         return (
             obs,
@@ -326,7 +348,10 @@ class HandoverEnv:
                 if values is not None:
                     params[name] = np.array(values)
             groups.append({"state": g.sim.get_state(), "params": params})
-        arrays = {k: getattr(self, k).copy() for k in ("episode_length", "target", "hit", "history", "background_noise")}
+        arrays = {
+            k: getattr(self, k).copy()
+            for k in ("episode_length", "target", "hit", "history", "background_noise")
+        }
         return {
             "groups": groups,
             "arrays": arrays,
@@ -441,8 +466,9 @@ class HandoverEnv:
             local = np.flatnonzero(mask)
             if local.size == 0:
                 continue
-            g.sim.reset(local, keyframe=self._grasp_key)
-            g.dr.apply(local, rng)
+            # One mj_forward per reset: after the keyframe, the parameters and the joint noise.
+            g.sim.reset(local, keyframe=self._grasp_key, forward=False)
+            g.dr.apply(local, rng, forward=False)
             qpos = g.sim.qpos
             for agent, scale in (("catcher", 1.0), ("thrower", 0.1)):
                 adr = self._idx[agent].arm_qpos

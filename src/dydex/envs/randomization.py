@@ -47,8 +47,12 @@ class DomainRandomizer:
         self._friction0 = model.geom_friction[self._friction_geoms, 0].copy()
         self._solref0 = model.geom_solref[self._obj_geom].copy()
 
-    def apply(self, env_ids: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def apply(
+        self, env_ids: np.ndarray, rng: np.random.Generator, forward: bool = True
+    ) -> dict[str, np.ndarray]:
         """Sample new parameters for `env_ids` (indices into this batch) and write them.
+
+        `forward=False`: the caller runs mj_forward on these envs afterwards.
 
         Returns the sampled values by term, each Shape: (len(env_ids), ...), for logging and tests.
         """
@@ -103,7 +107,7 @@ class DomainRandomizer:
             friction[env_ids[:, None], self._friction_geoms, 0] = np.maximum(self._friction0 + offset, 0.0)
             drawn["friction"] = offset[:, 0]
         if setconst:
-            sim.set_const(env_ids)
+            sim.set_const(env_ids, forward=forward)
         return drawn
 
 

@@ -235,11 +235,13 @@ class BatchedSim:
         """
         return self._batch.expand(field)
 
-    def set_const(self, env_ids: EnvIds = None) -> None:
-        """Run mj_setConst per environment (after writing expanded fields it reads), then forward."""
+    def set_const(self, env_ids: EnvIds = None, forward: bool = True) -> None:
+        """Run mj_setConst per environment (after writing expanded fields it reads), then forward
+        (unless `forward=False`: the caller forwards later)."""
         ids = self._ids(env_ids)
         self._batch.set_const(ids)
-        self.forward(ids)
+        if forward:
+            self.forward(ids)
 
     def sensor(self, name: str) -> np.ndarray:
         """Live read-only slice of `sensordata` for sensor `name`. Shape: (num_envs, dim)."""
@@ -277,17 +279,21 @@ class BatchedSim:
             return
         self._call(lambda: self._batch.forward(ids))
 
-    def reset(self, env_ids: EnvIds = None, keyframe: int | str = -1) -> None:
+    def reset(self, env_ids: EnvIds = None, keyframe: int | str = -1, forward: bool = True) -> None:
         """Reset environments to a keyframe (name or id; -1: model defaults) and run mj_forward.
 
         Clears their warnings and recorded errors. `env_ids` is None (all), integer ids or a
         (num_envs,) boolean mask. Raises `mujoco.batch.SimulationError` if the reset itself fails.
+        `forward=False` skips mj_forward, for a reset followed by writes to the state and one
+        `forward()` (derived fields are stale until then).
         """
         ids = self._ids(env_ids)
         if ids is not None and ids.size == 0:
             return
         key = self.model.key(keyframe).id if isinstance(keyframe, str) else int(keyframe)
-        self._batch.reset(ids, key)
+        self._batch.reset(
+            ids, key, stage=int(mujoco.mjtStage.mjSTAGE_ACC if forward else mujoco.mjtStage.mjSTAGE_NONE)
+        )
         self._clear(ids)
         self._called = True
 
