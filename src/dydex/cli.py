@@ -1,6 +1,8 @@
 """The `dydex` command: one subcommand per pipeline stage, each a thin wrapper over a library call.
 
 dydex view --object cube --out out/view.png
+dydex demos record --source scripted --episodes 180 --out out/demos.h5
+dydex bc train --data out/demos.h5 --out out/bc
 dydex train --profile cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]
 """
 
@@ -8,15 +10,45 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from typing import Annotated, Union
 
 import tyro
 
+from dydex.demos.dataset import DemosInfoConfig, info
+from dydex.demos.record import RecordConfig, record
 from dydex.eval.view import ViewConfig, view
+from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 
-# Subcommand name -> (config dataclass, library function taking it).
+# Subcommand name -> (config dataclass, library function taking it). A name with a space is nested:
+# "demos record" is `dydex demos record ...`.
 COMMANDS: dict[str, tuple[type, Callable]] = {
     "view": (ViewConfig, view),
+    "demos record": (RecordConfig, record),
+    "demos info": (DemosInfoConfig, info),
+    "bc train": (BCTrainConfig, train_bc),
+    "bc eval": (BCEvalConfig, eval_bc),
 }
+# The help line of each group of nested subcommands.
+GROUPS = {
+    "demos": "Human demonstrations: record them, summarise a file.",
+    "bc": "The human policy pi*: train it, evaluate it.",
+}
+
+
+def _group(name: str) -> Callable:
+    """A tyro constructor taking one argument: the union of the group's subcommands."""
+    leaves = []
+    for key, (cls, _) in COMMANDS.items():
+        group, _, leaf = key.partition(" ")
+        if group == name and leaf:
+            leaves.append(Annotated[cls, tyro.conf.subcommand(leaf)])
+
+    def constructor(command):
+        return command
+
+    constructor.__doc__ = GROUPS[name]
+    constructor.__annotations__ = {"command": tyro.conf.OmitSubcommandPrefixes[Union[tuple(leaves)]]}  # noqa: UP007
+    return constructor
 
 
 def _train(argv: list[str]) -> None:
@@ -42,7 +74,9 @@ def main(argv: list[str] | None = None) -> None:
     if argv and argv[0] == "train":
         _train(argv[1:])
         return
-    cfg = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in COMMANDS.items()}, args=argv)
+    tree: dict = {name: cls for name, (cls, _) in COMMANDS.items() if " " not in name}
+    tree |= {name: _group(name) for name in GROUPS}
+    cfg = tyro.extras.subcommand_cli_from_dict(tree, args=argv)
     for cls, fn in COMMANDS.values():
         if type(cfg) is cls:
             result = fn(cfg)

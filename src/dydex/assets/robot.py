@@ -276,10 +276,12 @@ def human_pose(side: str, role: str) -> dict[str, float]:
 
 
 def grip_targets(side: str) -> dict[str, float]:
-    """Hand position targets (radians) that close the fingers and thumb around a resting object.
+    """Hand position targets (radians) of the thrower's initial grasp: fingers and thumb curled
+    into a cup around the object resting on the palm.
 
-    The targets lie beyond contact for every catalogue object, so the force-limited position
-    servos squeeze it: this is the thrower's initial grasp.
+    For most objects the palm carries the weight and the curled fingers and thumb keep it from
+    rolling off; they reach their targets with little or no squeezing force (a cradle, not a
+    pinch), which is what an underhand toss starts from.
     """
     targets = {"thumb_yaw": 0.9, "thumb_pitch": 0.3, "index": 1.0, "middle": 1.0, "ring": 1.0, "little": 1.0}
     return {f"{side}_{k}": v for k, v in targets.items()}

@@ -1,8 +1,8 @@
 """The handover scene: robot + one object + a visual-only target marker + floor, lights, backdrop.
 
 A scene is compiled once per object. Its keyframe `"grasp"` holds the object in the thrower's
-(right) palm, both arms in a human-like ready pose, the thrower's fingers closed on it (the
-keyframe's `ctrl` keeps squeezing). It is found per object: the object is placed just clear of
+(right) palm, both arms in a human-like ready pose, the thrower's fingers and thumb curled around
+it (the keyframe's `ctrl` holds them there). It is found per object: the object is placed just clear of
 the palm in each of its principal orientations, the fingers close and it settles for
 `settle_time` seconds under gravity; the orientation in which it moved least is kept.
 
@@ -130,6 +130,8 @@ def _add_world(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     spec.visual.quality.shadowsize = 0
+    # No multisampling: on Mesa's llvmpipe 4x MSAA doubles the time per head-camera frame.
+    spec.visual.quality.offsamples = 0
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
 

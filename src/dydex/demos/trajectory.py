@@ -59,7 +59,9 @@ def quintic(x0, v0, a0, x1, v1, a1, duration) -> np.ndarray:
     Returns:
         Coefficients c_0 .. c_5. Shape: (6, ..., d).
     """
-    x0, v0, a0, x1, v1, a1 = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x0, v0, a0, x1, v1, a1)))
+    x0, v0, a0, x1, v1, a1 = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (x0, v0, a0, x1, v1, a1))
+    )
     T = np.asarray(duration, dtype=float)
     if T.ndim:
         T = T[..., None]
@@ -93,7 +95,11 @@ def eval_quintic(coeffs: np.ndarray, t: float | np.ndarray):
 
 
 def ballistic_velocity(
-    p0: np.ndarray, p1: np.ndarray, flight_time: float | np.ndarray, dt: float | None = None, g: float = GRAVITY
+    p0: np.ndarray,
+    p1: np.ndarray,
+    flight_time: float | np.ndarray,
+    dt: float | None = None,
+    g: float = GRAVITY,
 ) -> np.ndarray:
     """Launch velocity that carries a free point from `p0` to `p1` in `flight_time` seconds.
 
@@ -147,20 +153,49 @@ def closest_approach(trajectory: np.ndarray, point: np.ndarray, valid: np.ndarra
         valid: which samples belong to the trajectory (a segment counts when both ends are valid).
             Shape: (T, N) bool; None: all.
     Returns:
-        distance (metres, inf where no sample is valid), Shape: (N,); and the index of the
-        segment's (or sample's) start where it is reached, Shape: (N,) int.
+        distance (metres, inf where no sample is valid), Shape: (N,); the index of the segment's
+        (or sample's) start where it is reached, Shape: (N,) int; the closest point, Shape: (N, 3).
     """
     traj = np.asarray(trajectory, dtype=float)
     point = np.broadcast_to(np.asarray(point, dtype=float), traj.shape[1:])
     valid = np.ones(traj.shape[:2], dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     # Sample distances cover T == 1 and the polyline's ends.
     dist = np.where(valid, np.linalg.norm(traj - point, axis=-1), np.inf)
+    nearest = traj.copy()
     if traj.shape[0] > 1:
         a, b = traj[:-1], traj[1:]
         ab = b - a
         s = np.einsum("tnk,tnk->tn", point - a, ab) / np.maximum(np.einsum("tnk,tnk->tn", ab, ab), 1e-18)
         closest = a + np.clip(s, 0.0, 1.0)[..., None] * ab
         seg = np.where(valid[:-1] & valid[1:], np.linalg.norm(closest - point, axis=-1), np.inf)
-        dist[:-1] = np.minimum(dist[:-1], seg)
+        better = seg < dist[:-1]
+        dist[:-1] = np.where(better, seg, dist[:-1])
+        nearest[:-1] = np.where(better[..., None], closest, nearest[:-1])
     index = np.argmin(dist, axis=0)
-    return dist[index, np.arange(traj.shape[1])], index
+    cols = np.arange(traj.shape[1])
+    return dist[index, cols], index, nearest[index, cols]
+
+
+def free_flight_closest_approach(
+    p0: np.ndarray, v0: np.ndarray, point: np.ndarray, dt: float, steps: int, g: float = GRAVITY
+):
+    """Closest approach to `point` of the free flight that starts at (`p0`, `v0`).
+
+    The flight is propagated with MuJoCo's semi-implicit Euler for `steps` steps of `dt` seconds
+    (exactly what the simulator does to a free body without contacts or drag) and measured on
+    the polyline of those states. This is where a throw was aimed, whatever it hit on the way.
+
+    Args:
+        p0, v0: launch state, world frame (m, m/s). Shape: (N, 3).
+        point: Shape: (N, 3) or (3,).
+    Returns:
+        distance (m), Shape: (N,); the time after launch of the start of the step holding the
+        closest point (s), Shape: (N,);
+        the closest point, Shape: (N, 3).
+    """
+    p0, v0 = np.asarray(p0, dtype=float), np.asarray(v0, dtype=float)
+    n = np.arange(steps + 1, dtype=float)[:, None, None]
+    z = np.array([0.0, 0.0, 1.0])
+    path = p0 + v0 * n * dt - z * (g * dt**2 * n * (n + 1) / 2)  # (steps + 1, N, 3)
+    dist, index, nearest = closest_approach(path, point)
+    return dist, index * dt, nearest

@@ -288,6 +288,7 @@ class HandoverEnv:
             "failures": {k: int(v.sum()) for k, v in failures.items()},
             "failure_masks": failures,
             "unstable": int(unstable.sum()),
+            "unstable_mask": unstable,
             "done": done,
             "hit": self.hit.copy(),
             "success": success,
