@@ -11,7 +11,9 @@ from dydex.rl.trainer import Trainer
 
 out = Path(sys.argv[1])
 cfg = TrainConfig(
-    env=EnvConfig(num_envs=4, objects="cube", num_threads=1, randomization=RandomizationConfig(enabled=False)),
+    env=EnvConfig(
+        num_envs=4, objects="cube", num_threads=1, randomization=RandomizationConfig(enabled=False)
+    ),
     algo=MAPPOConfig(hidden=(16, 16), epochs=2, minibatch_size=32, rollout_steps=8, lambda_reg=0.0),
     iterations=2,
     log_dir=out,

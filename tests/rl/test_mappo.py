@@ -35,12 +35,16 @@ def _batch(agent, n=256, seed=0):
     # Advantages favour actions with a positive first component: the policy should move toward it.
     advantages = torch.sign(actions[:, 0])
     returns = torch.randn(n, generator=g)
-    return Batch(obs, state, actions, log_probs, values, returns, advantages, human_obs=torch.randn(n, 19, generator=g))
+    return Batch(
+        obs, state, actions, log_probs, values, returns, advantages, human_obs=torch.randn(n, 19, generator=g)
+    )
 
 
 class _Human:
     def distribution(self, o_star):
-        return torch.distributions.Normal(torch.full((o_star.shape[0], 4), 0.7), torch.full((o_star.shape[0], 4), 0.2))
+        return torch.distributions.Normal(
+            torch.full((o_star.shape[0], 4), 0.7), torch.full((o_star.shape[0], 4), 0.2)
+        )
 
 
 def test_update_on_a_fixed_batch_lowers_the_losses():
@@ -64,10 +68,14 @@ def test_human_regularisation_pulls_toward_the_human_policy():
     batch = _batch(agent)
     batch.advantages = torch.zeros_like(batch.advantages)
     with torch.no_grad():
-        kl_before = gaussian_kl(_Human().distribution(batch.human_obs), agent.actor.distribution(batch.obs)).mean()
+        kl_before = gaussian_kl(
+            _Human().distribution(batch.human_obs), agent.actor.distribution(batch.obs)
+        ).mean()
     stats = update(agent, cfg, batch, torch.Generator().manual_seed(0), human_policy=_Human(), lambda_reg=1.0)
     with torch.no_grad():
-        kl_after = gaussian_kl(_Human().distribution(batch.human_obs), agent.actor.distribution(batch.obs)).mean()
+        kl_after = gaussian_kl(
+            _Human().distribution(batch.human_obs), agent.actor.distribution(batch.obs)
+        ).mean()
     assert kl_after < 0.5 * kl_before
     assert "kl_human" in stats
 

@@ -16,9 +16,20 @@ from dydex.rl.trainer import Trainer, train
 
 
 def tiny(tmp_path, **kw) -> TrainConfig:
-    env = EnvConfig(num_envs=8, objects="cube", num_threads=1, randomization=RandomizationConfig(enabled=False))
-    algo = MAPPOConfig(hidden=(32, 32), epochs=2, minibatch_size=128, rollout_steps=16, lambda_reg=0.0, lr=1e-3)
-    base = {"env": env, "algo": algo, "iterations": 3, "log_dir": tmp_path, "checkpoint_every": 1, "torch_threads": 1}
+    env = EnvConfig(
+        num_envs=8, objects="cube", num_threads=1, randomization=RandomizationConfig(enabled=False)
+    )
+    algo = MAPPOConfig(
+        hidden=(32, 32), epochs=2, minibatch_size=128, rollout_steps=16, lambda_reg=0.0, lr=1e-3
+    )
+    base = {
+        "env": env,
+        "algo": algo,
+        "iterations": 3,
+        "log_dir": tmp_path,
+        "checkpoint_every": 1,
+        "torch_threads": 1,
+    }
     return TrainConfig(**(base | kw))
 
 
@@ -48,9 +59,21 @@ def test_short_training_improves_the_return(tmp_path):
         iterations=25,
         run_name="learn",
         env=EnvConfig(
-            num_envs=16, objects="cube", num_threads=1, episode_length_s=0.5, randomization=RandomizationConfig(enabled=False)
+            num_envs=16,
+            objects="cube",
+            num_threads=1,
+            episode_length_s=0.5,
+            randomization=RandomizationConfig(enabled=False),
         ),
-        algo=MAPPOConfig(hidden=(64, 64), epochs=4, minibatch_size=256, rollout_steps=30, lambda_reg=0.0, lr=1e-3, init_std=0.5),
+        algo=MAPPOConfig(
+            hidden=(64, 64),
+            epochs=4,
+            minibatch_size=256,
+            rollout_steps=30,
+            lambda_reg=0.0,
+            lr=1e-3,
+            init_std=0.5,
+        ),
         checkpoint_every=100,
     )
     run = train(cfg)
@@ -60,7 +83,9 @@ def test_short_training_improves_the_return(tmp_path):
     assert last > first + 0.5, (first, last)
 
 
-@pytest.mark.skipif(shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None, reason="no torchrun")
+@pytest.mark.skipif(
+    shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None, reason="no torchrun"
+)
 def test_two_process_run_keeps_replicas_identical(tmp_path):
     torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent))
     worker = Path(__file__).with_name("dist_worker.py")

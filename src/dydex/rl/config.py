@@ -79,9 +79,8 @@ class MAPPOConfig:
         }
         for name, ok in checks.items():
             if not ok:
-                raise ValueError(
-                    f"MAPPOConfig.{name} must be {allowed.get(name, '> 0 (>= 0 for weights)')}, got {getattr(self, name)}"
-                )
+                rule = allowed.get(name, "> 0 (>= 0 for weights)")
+                raise ValueError(f"MAPPOConfig.{name} must be {rule}, got {getattr(self, name)}")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(
                 f"MAPPOConfig.hidden must be a non-empty tuple of positive sizes, got {self.hidden}"

@@ -74,9 +74,8 @@ class Trainer:
         if cfg.init_from is not None and cfg.resume is None:
             saved = torch.load(cfg.init_from, weights_only=False)["agents"]
             if set(saved) != set(self.agents):
-                raise ValueError(
-                    f"TrainConfig.init_from holds agents {sorted(saved)}, this run trains {sorted(self.agents)}"
-                )
+                have, want = sorted(saved), sorted(self.agents)
+                raise ValueError(f"TrainConfig.init_from holds agents {have}, this run trains {want}")
             for name, agent in self.agents.items():
                 agent.load_state_dict(saved[name])
         dist.broadcast_parameters(self.agents.values())

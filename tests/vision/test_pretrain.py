@@ -1,0 +1,116 @@
+"""Pretraining: rollout frames, the demos reader, a tiny end-to-end run, per-object evaluation."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from dydex.vision.data import DemoKeys, Frames, RolloutDataConfig, generate_frames, read_demo_frames
+from dydex.vision.encoder import EncoderConfig, load_encoder
+from dydex.vision.labels import mask_labels
+from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, evaluate, mirror_half, pretrain
+
+TINY = EncoderConfig(channels=(8, 8, 16), hidden=16)
+FEW = RolloutDataConfig(envs_per_object=2, steps=6, render_every=1, segment_steps=2, toss_prob=1.0)
+
+
+def test_rollout_frames_are_labelled_from_their_masks():
+    frames = generate_frames("cube,sphere", FEW, resolution=32, seed=0)
+    assert frames.images.shape == (4 * 6, 32, 32, 3) and frames.images.dtype == np.uint8
+    assert frames.object_names == ["cube", "sphere"]
+    assert np.bincount(frames.object_index).tolist() == [12, 12]
+    delta, xy = frames.labels[:, 0], frames.labels[:, 1:]
+    assert np.all((delta >= 0) & (delta < 0.5)) and np.all((xy >= 0) & (xy <= 1))
+    seen = delta > 0
+    assert seen.mean() > 0.5
+    assert np.all(xy[~seen] == 0)  # the invisible convention
+    assert xy[seen].std(axis=0).min() > 0.02  # tossed objects move around the image
+    again = generate_frames("cube,sphere", FEW, resolution=32, seed=0)
+    assert np.array_equal(again.images, frames.images)  # a pure function of the seed
+
+
+def test_demo_reader(tmp_path):
+    path = tmp_path / "demos.h5"
+    rng = np.random.default_rng(0)
+    masks = {}
+    with h5py.File(path, "w") as f:
+        for i, name in enumerate(["cube", "capsule", "cube"]):
+            ep = f.create_group(f"data/demo_{i}")
+            ep.attrs["object"] = name
+            masks[i] = rng.random((3, 16, 16)) < 0.1
+            ep.create_dataset("obs/head_rgb", data=rng.integers(0, 256, (3, 16, 16, 3), dtype=np.uint8))
+            ep.create_dataset("obs/head_mask", data=masks[i].astype(np.uint8))
+    frames = read_demo_frames(path)
+    assert len(frames) == 9 and frames.object_names == ["cube", "capsule"]
+    np.testing.assert_allclose(frames.labels[3:6], mask_labels(masks[1]), rtol=1e-6)
+    assert len(read_demo_frames(path, DemoKeys(), objects=["cube"])) == 6
+    with pytest.raises(KeyError, match="DemoKeys"):
+        read_demo_frames(path, DemoKeys(rgb="obs/nope"))
+
+
+def test_mirroring_flips_x_of_seen_objects_only():
+    images = torch.arange(2 * 2 * 3 * 3, dtype=torch.uint8).reshape(2, 2, 3, 3)
+    labels = torch.tensor([[0.1, 0.2, 0.3], [0.0, 0.0, 0.0]])
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(10):
+        x, y = mirror_half(images, labels, gen)
+        for i in range(2):
+            flipped = not torch.equal(x[i], images[i])
+            assert torch.equal(x[i], images[i].flip(dims=(1,)) if flipped else images[i])
+            if flipped and i == 0:
+                assert y[0].tolist() == pytest.approx([0.1, 0.8, 0.3])
+        assert y[1].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_tiny_pretraining_run_writes_a_loadable_checkpoint(tmp_path, capsys):
+    cfg = PretrainConfig(
+        out=tmp_path,
+        run_name="tiny",
+        resolution=32,
+        train_objects="cube",
+        unseen_objects="capsule",
+        data=FEW,
+        val_steps=3,
+        encoder=TINY,
+        lr=1e-3,
+        batch_size=8,
+        max_steps=12,
+        eval_every=6,
+        log_every=3,
+        progress=False,
+        cache_dir=tmp_path / "cache",
+    )
+    path = pretrain(cfg)
+    run = tmp_path / "tiny"
+    assert path == run / "encoder.pt"
+    for name in ("config.json", "metrics.csv", "eval.md", "encoder.pt.json"):
+        assert (run / name).exists()
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("step,") and len(rows) == 1 + 4
+    assert any(p.name.startswith("events.out.tfevents") for p in run.iterdir())
+    model, meta = load_encoder(path)
+    assert model.cfg == TINY and meta["resolution"] == 32 and meta["steps"] == 12
+    assert set(meta["results"]) == {"train", "val", "unseen"}
+    assert meta["results"]["unseen"]["capsule"]["frames"] == 2 * 3
+    assert json.loads((run / "config.json").read_text())["encoder"]["channels"] == [8, 8, 16]
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 3
+    table = evaluate(VisionEvalConfig(checkpoint=path, objects="cube,capsule", steps=2, envs_per_object=1))
+    assert "| train objects | cube |" in table and "| unseen objects | capsule |" in table
+
+
+def test_frames_concat_remaps_object_indices():
+    a = Frames(
+        np.zeros((2, 4, 4, 3), np.uint8), np.zeros((2, 3), np.float32), np.array([0, 1]), ["cube", "cone"]
+    )
+    b = Frames(np.zeros((1, 4, 4, 3), np.uint8), np.zeros((1, 3), np.float32), np.array([0]), ["cone"])
+    joined = Frames.concat([a, b])
+    assert joined.object_names == ["cube", "cone"] and joined.object_index.tolist() == [0, 1, 1]
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="PretrainConfig.resolution"):
+        PretrainConfig(resolution=8)
+    with pytest.raises(ValueError, match="RolloutDataConfig.toss_prob"):
+        RolloutDataConfig(toss_prob=2.0)
