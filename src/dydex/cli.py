@@ -18,6 +18,9 @@ from dydex.demos.dataset import DemosInfoConfig, info
 from dydex.demos.record import RecordConfig, record
 from dydex.eval.view import ViewConfig, view
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
+from dydex.vision.figure import ThrowGridConfig, throw_grid
+from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, pretrain
+from dydex.vision.pretrain import evaluate as eval_vision
 
 # Subcommand name -> (config dataclass, library function taking it). A name with a space is nested:
 # "demos record" is `dydex demos record ...`.
@@ -27,11 +30,15 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "demos info": (DemosInfoConfig, info),
     "bc train": (BCTrainConfig, train_bc),
     "bc eval": (BCEvalConfig, eval_bc),
+    "vision pretrain": (PretrainConfig, pretrain),
+    "vision eval": (VisionEvalConfig, eval_vision),
+    "vision figure": (ThrowGridConfig, throw_grid),
 }
 # The help line of each group of nested subcommands.
 GROUPS = {
     "demos": "Human demonstrations: record them, summarise a file.",
     "bc": "The human policy pi*: train it, evaluate it.",
+    "vision": "The vision encoder: pretrain it on mask labels, evaluate it per object, draw a throw.",
 }
 
 

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from dydex.envs import features
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
 
@@ -213,8 +214,8 @@ def test_feature_sources():
     assert not obs["thrower"][:, 16:].any() and not obs["catcher"][:, 16:].any()
     obs = make(num_envs=2, randomization=NO_DR).reset(seed=0)
     assert obs["thrower"][:, 23].tolist() == [1.0, 1.0]  # the object is in view at the start
-    with pytest.raises(ValueError, match="feature_source 'rgb' is not available"):
-        make(num_envs=1, feature_source="rgb")
+    with pytest.raises(ValueError, match="feature_source 'lidar' is not available"):
+        features.make_feature_source("lidar", None)
 
 
 def test_state_dict_round_trip_continues_bit_for_bit():

@@ -46,6 +46,13 @@ def test_demo_reader(tmp_path):
     assert len(frames) == 9 and frames.object_names == ["cube", "capsule"]
     np.testing.assert_allclose(frames.labels[3:6], mask_labels(masks[1]), rtol=1e-6)
     assert len(read_demo_frames(path, DemoKeys(), objects=["cube"])) == 6
+    # per object, every 5th episode (here the first cube and the capsule episode) is held out
+    held = read_demo_frames(path, part="held_out")
+    assert len(held) == 6 and held.object_names == ["cube", "capsule"]
+    fit = read_demo_frames(path, part="fit")
+    assert fit.object_names == ["cube"] and np.array_equal(
+        fit.labels, mask_labels(masks[2]).astype(np.float32)
+    )
     with pytest.raises(KeyError, match="DemoKeys"):
         read_demo_frames(path, DemoKeys(rgb="obs/nope"))
 

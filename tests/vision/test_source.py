@@ -64,7 +64,9 @@ def test_rgb_source_shape_and_history_across_steps_and_resets(env):
     _, _, term, _, info = env.step(hold)
     assert term["catcher"].tolist() == [False, True, False]
     now = fresh_features(env)
-    np.testing.assert_array_equal(env.history[1], np.repeat(now[1][None], 6, axis=0))
+    # The reset env's frame was encoded alone, the others in a batch of 3: equal up to float
+    # rounding of the batched convolutions.
+    np.testing.assert_allclose(env.history[1], np.repeat(now[1][None], 6, axis=0), rtol=0, atol=1e-6)
     np.testing.assert_array_equal(env.history[[0, 2], 0], now[[0, 2]])
     np.testing.assert_array_equal(env.history[[0, 2], 1:], expected[[0, 2], :-1])
 

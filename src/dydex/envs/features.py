@@ -7,7 +7,8 @@ ablation). The RGB source (rendered images through the pretrained encoder) imple
 protocol and is selected by the same config field.
 
 Image coordinates are normalised to [0, 1]: x to the right, y downward, (0, 0) the top-left
-corner of the image, as rows and columns of the image array divided by height and width.
+corner of the image; pixel (row r, column c) of an H x W image has its centre at
+((c + 1/2) / W, (r + 1/2) / H).
 The geometric vector is
     f = (delta, x_c, y_c, x_min, y_min, x_max, y_max, visible)
 delta: the object's share of the image's pixels; (x_c, y_c): the projection of its centre;
@@ -159,6 +160,10 @@ def register_feature_source(name: str, factory: Callable[[Any], FeatureSource]) 
 
 def make_feature_source(name: str, env: Any) -> FeatureSource:
     """Build the registered source `name` for `env`."""
+    if name == "rgb" and name not in _FACTORIES:
+        from dydex.vision import register_rgb_source  # the encoder and renderer load only when asked for
+
+        register_rgb_source()
     if name not in _FACTORIES:
         hint = " (it is registered by the vision module: import dydex.vision first)" if name == "rgb" else ""
         raise ValueError(f"feature_source {name!r} is not available{hint}; registered: {sorted(_FACTORIES)}")

@@ -386,6 +386,9 @@ class HandoverEnv:
         self.unstable_count = state["unstable_count"]
 
     def close(self) -> None:
+        close = getattr(self.feature_source, "close", None)
+        if close is not None:
+            close()
         self._groups.clear()
 
     # ------------------------------------------------------------------ internals
@@ -426,6 +429,7 @@ class HandoverEnv:
         catcher_palm = self.palm_pos("catcher") if catcher_palm is None else catcher_palm
         thrower_palm = self.palm_pos("thrower") if thrower_palm is None else thrower_palm
         f_geo = self.geometric_features(self) if f_geo is None else f_geo
+        visible = getattr(self.feature_source, "visible", None)
         unintended = np.zeros(self.num_envs, dtype=bool)
         for agent in AGENTS:
             unintended |= self._sensor(Scene.arm_any_sensor(agent)) > self._sensor(
@@ -437,7 +441,8 @@ class HandoverEnv:
             > cfg.max_target_distance,
             "palms_too_close": np.linalg.norm(thrower_palm - catcher_palm, axis=1) < cfg.min_palm_distance,
             "unintended_contact": unintended,
-            "out_of_view": ~object_visible(f_geo),
+            # In rgb mode the segmentation mask of the rendered frame says whether the object is seen.
+            "out_of_view": ~(object_visible(f_geo) if visible is None else visible),
         }
 
     def _observations(self) -> dict[str, np.ndarray]:
@@ -492,12 +497,7 @@ class HandoverEnv:
         self.background_noise[env_ids] = (rng.random(n) < noise.background_prob) if noise.enabled else False
         self.episode_length[env_ids] = 0
         self.hit[env_ids] = False
-        f = (
-            self.geometric_features(self)
-            if self.feature_source is self.geometric_features
-            else self.feature_source(self)
-        )
-        self.history[env_ids] = f[env_ids, None, :]
+        self.history[env_ids] = self.feature_source(self, env_ids)[:, None, :]
 
 
 _BIND = (

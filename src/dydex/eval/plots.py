@@ -35,19 +35,37 @@ def smooth(y: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
+def chain(run_dirs: list[Path]) -> dict[str, np.ndarray]:
+    """Logs of consecutive stages of one training (each warm-started from the last) as one log:
+    samples, wall-clock and iterations continue from the previous stage's end."""
+    logs = [read_progress(r) for r in run_dirs]
+    keys = set.intersection(*(set(log) for log in logs))
+    offsets = dict.fromkeys(("charts/samples", "charts/wall_clock_s", "iteration"), 0.0)
+    out: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    for log in logs:
+        for k in keys:
+            out[k].append(log[k] + offsets.get(k, 0.0))
+        for k in offsets:
+            offsets[k] = out[k][-1][-1]
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
 def plot_learning_curves(
-    run_dirs: list[Path], out: Path, labels: list[str] | None = None, window: int = 20
+    run_dirs: list[Path], out: Path, labels: list[str] | None = None, window: int = 20, chained: bool = False
 ) -> Path:
-    """Success and hit rate vs samples and vs wall-clock hours, one line per run."""
+    """Success and hit rate vs samples and vs wall-clock hours, one line per run (one line for
+    consecutive warm-started stages with `chained`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for i, run in enumerate(run_dirs):
-        log = read_progress(run)
-        label = labels[i] if labels else Path(run).name
+    logs = [chain(run_dirs)] if chained else [read_progress(r) for r in run_dirs]
+    names = [Path(r).name for r in run_dirs]
+    names = [" + ".join(names)] if chained else names
+    for i, log in enumerate(logs):
+        label = labels[i] if labels else names[i]
         for key, style in (("charts/success_rate", "-"), ("charts/hit_rate", ":")):
             y = smooth(log[key], window)
             name = f"{label} {key.split('/')[-1].replace('_rate', '')}"
@@ -73,8 +91,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("docs/img/learning_curve.png"))
     parser.add_argument("--labels", nargs="*", default=None)
     parser.add_argument("--window", type=int, default=20)
+    parser.add_argument("--chain", action="store_true", help="the runs are consecutive warm-started stages")
     args = parser.parse_args()
-    print(plot_learning_curves(args.runs, args.out, args.labels, args.window))
+    print(plot_learning_curves(args.runs, args.out, args.labels, args.window, args.chain))
 
 
 if __name__ == "__main__":

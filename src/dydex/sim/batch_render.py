@@ -1,10 +1,12 @@
-"""Batched offscreen rendering: many envs' camera views tiled into one framebuffer, read back once.
+"""Batched offscreen rendering of one camera for N envs: one GL context, optional tiling.
 
-`TiledRenderer` draws the views of N envs of one model into viewports (`MjrRect`s) of one
-`MjrContext`'s offscreen buffer, the RGB tiles in the lower half and, in the same pass over the
-envs, the segmentation tiles in the upper half, and reads the buffer back with a single
+`TiledRenderer` draws the views of N states of one model into viewports (`MjrRect`s) of one
+`MjrContext`'s offscreen buffer, `max_tiles` envs per read-back: the RGB tiles in the lower half
+and, in the same pass over the envs, the segmentation tiles in the upper half, then one
 `mjr_readPixels`. Each env's pose comes in as arrays: its `qpos` (and mocap poses) go into one
-scratch `MjData`, `mj_kinematics` + `mj_camlight` place the bodies and the camera.
+scratch `MjData`, `mj_kinematics` + `mj_camlight` place the bodies and the camera. On llvmpipe one
+tile per read-back (the default) measured fastest; tiling is there for drivers where a read-back
+is a costly synchronisation.
 
 Render profile (`RenderConfig.simplify`). On Mesa's llvmpipe the cost of a frame is geometry, not
 pixels: measured on the handover scene, the infinite floor plane (drawn as a grid of up to
@@ -48,8 +50,10 @@ class RenderConfig:
     """Name of the camera in the model."""
     groups: tuple[int, ...] = HEAD_CAMERA_GROUPS
     """Geom groups drawn (robot, object, world; not the target marker)."""
-    max_tiles: int = 64
-    """Envs drawn into the framebuffer before one read-back."""
+    max_tiles: int = 1
+    """Envs drawn into the framebuffer before one read-back. On llvmpipe 1 (a read-back per env)
+    measured 5-15 % faster than 16 tiles per read-back (docs/benchmarks_render.md); a GPU driver,
+    where read-back synchronisation costs more, may prefer more."""
     simplify: bool = True
     """Use the render profile (finite one-quad floor, coarser tessellation); see the module docstring."""
     floor_geom: str = "floor"
@@ -157,12 +161,20 @@ class TiledRenderer:
 
     def close(self) -> None:
         """Free the GL resources (the GL context too, if this renderer created it)."""
-        if self._ctx is not None:
+        if getattr(self, "_ctx", None) is not None:
             self._gl.make_current()
             self._ctx.free()
             self._ctx = None
             if self._own_gl:
                 self._gl.free()
+
+    def __del__(self) -> None:
+        # An MjrContext freed by the garbage collector frees its GL objects in whatever context is
+        # current then, corrupting another renderer's: free it in ours.
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: GL may already be gone
+            pass
 
     def __enter__(self) -> TiledRenderer:
         return self
@@ -184,7 +196,11 @@ class TiledRenderer:
         return self._buffer[r.bottom : r.bottom + r.height, r.left : r.left + r.width][::-1]
 
     def _segid_map(self) -> np.ndarray:
-        """Lookup from id colour (segid + 1; 0 = nothing drawn) to geom id, -1 for non-geoms."""
+        """Lookup from id colour (segid + 1; 0 = nothing drawn) to geom id, -1 for non-geoms.
+
+        Computed once: the geoms the scene holds, and their order, are fixed by the model and the
+        options (checked through their count).
+        """
         scn = self._scene
         if self._segid_to_geom is None or len(self._segid_to_geom) != scn.ngeom + 1:
             lut = np.full(scn.ngeom + 1, -1, dtype=np.int32)
@@ -206,7 +222,7 @@ class TiledRenderer:
         mocap_quat: np.ndarray | None = None,
         segmentation: bool = True,
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Render the camera for N states.
+        """Render the camera for N states: RGB and, optionally, geom-id images.
 
         Args:
             qpos: joint positions. Shape: (N, nq).
@@ -214,11 +230,14 @@ class TiledRenderer:
                 model's. Shape: (N, ngeom, 4) in [0, 1].
             mocap_pos, mocap_quat: mocap body poses, world frame, or None for the model's.
                 Shape: (N, nmocap, 3), (N, nmocap, 4).
-            segmentation: also render the geom-id images.
+            segmentation: also render the geom-id images (a second full pass).
         Returns:
             rgb: Shape: (N, height, width, 3), uint8. seg: geom ids, -1 for none; Shape:
             (N, height, width), int32; None unless `segmentation`.
         """
+        return self._render(qpos, geom_rgba, mocap_pos, mocap_quat, segmentation)
+
+    def _render(self, qpos, geom_rgba, mocap_pos, mocap_quat, segmentation: bool):
         if self._ctx is None:
             raise RuntimeError("TiledRenderer.render called after close()")
         m, d = self.model, self._data
@@ -228,7 +247,7 @@ class TiledRenderer:
         n = qpos.shape[0]
         if geom_rgba is not None and np.shape(geom_rgba) != (n, m.ngeom, 4):
             raise ValueError(
-                f"geom_rgba must have shape (N, ngeom, 4) = {(n, m.ngeom, 4)}, got {geom_rgba.shape}"
+                f"geom_rgba must have shape (N, ngeom, 4) = {(n, m.ngeom, 4)}, got {np.shape(geom_rgba)}"
             )
         base_rgba = m.geom_rgba.copy()
         h, w = self.cfg.height, self.cfg.width
@@ -260,6 +279,7 @@ class TiledRenderer:
         return rgb, seg
 
     def _draw(self, k: int, segmentation: bool) -> None:
+        """Draw tile k: RGB in the lower half, with `segmentation` the id colours in the upper."""
         scn = self._scene
         mujoco.mjv_updateScene(
             self.model, self._data, self._option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, scn
