@@ -42,6 +42,11 @@ def test_resume_reproduces_the_next_iteration_exactly(tmp_path):
     full.train()
     killed = Trainer(tiny(tmp_path, iterations=2, run_name="killed"))
     killed.train()
+    # A row the killed run logged after its last checkpoint: it is run again, so it is dropped.
+    progress = tmp_path / "killed" / "progress.csv"
+    last = progress.read_text().splitlines()[-1].split(",")
+    with progress.open("a") as f:
+        f.write(",".join(["3", *last[1:]]) + "\n")
     resumed = Trainer(tiny(tmp_path, iterations=3, resume=tmp_path / "killed"))
     resumed.train()
     a, b = _params(full), _params(resumed)

@@ -300,7 +300,7 @@ class Trainer:
         cfg = self.cfg
         if cfg.resume is not None:
             self.load(Path(cfg.resume) / "checkpoint.pt")
-        logger = _Logger(self.run_dir) if self.rank == 0 else None
+        logger = _Logger(self.run_dir, keep_until=self.iteration) if self.rank == 0 else None
         bar = tqdm(total=cfg.iterations, initial=self.iteration, disable=self.rank != 0, dynamic_ncols=True)
         start = time.perf_counter() - self.elapsed
         while self.iteration < cfg.iterations:
@@ -352,16 +352,22 @@ class Trainer:
 class _Logger:
     """TensorBoard events and a CSV with one row per iteration."""
 
-    def __init__(self, run_dir: Path) -> None:
+    def __init__(self, run_dir: Path, keep_until: int = 0) -> None:
+        """`keep_until`: on resume, the checkpoint's iteration; rows logged after it (by the killed
+        run, past its last checkpoint) are dropped, since they are about to be run again."""
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(str(run_dir))
+        self.writer = SummaryWriter(str(run_dir), purge_step=keep_until + 1 if keep_until else None)
         self.path = run_dir / "progress.csv"
         self._fields: list[str] | None = None
         if self.path.exists():
             with self.path.open() as f:
-                header = f.readline().strip()
-            self._fields = header.split(",") if header else None
+                rows = list(csv.reader(f))
+            if rows:
+                self._fields = rows[0]
+                kept = [r for r in rows[1:] if r and int(float(r[0])) <= keep_until]
+                with self.path.open("w", newline="") as f:
+                    csv.writer(f).writerows([rows[0], *kept])
 
     def log(self, iteration: int, metrics: dict[str, float]) -> None:
         for k, v in metrics.items():
