@@ -32,6 +32,7 @@ import os
 import platform
 import statistics
 import time
+from pathlib import Path
 
 import dydex  # noqa: F401  (first: it points MuJoCo at headless EGL)
 
@@ -285,7 +286,10 @@ def main() -> None:
     ]
     for e in env[:-1]:
         lines.append(f"| {e['source']} | {e['res']} | {e['rate']:.0f} |")
-    lines += ["", f"Encoder for rgb mode: {env[-1]['checkpoint']}.", ""]
+    checkpoint = Path(env[-1]["checkpoint"])
+    if checkpoint.is_absolute() and checkpoint.is_relative_to(Path.cwd()):
+        checkpoint = checkpoint.relative_to(Path.cwd())
+    lines += ["", f"Encoder for rgb mode: {checkpoint}.", ""]
     lines += [
         "Command: `python benchmarks/render_throughput.py "
         + " ".join(
