@@ -233,11 +233,8 @@ def test_make_env() -> None:
 def test_render_rgb_array() -> None:
     env = HandoverParallelEnv(_cfg(), seed=0, render_mode="rgb_array")
     env.reset(seed=0)
-    try:
-        frame = env.render()
-    except Exception as err:  # no GL context in this process (MUJOCO_GL, no display): rendering is optional
-        env.close()
-        pytest.skip(f"no OpenGL context: {err}")
+    # Headless EGL is set up by the README's setup and tests/conftest.py: a failure here is a real one.
+    frame = env.render()
     assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8 and frame.std() > 0
     env.step({a: np.zeros(13) for a in AGENTS})
     assert env.render().shape == frame.shape  # the renderer is reused

@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 import torch
 
 from dydex.envs.config import EnvConfig, RandomizationConfig
@@ -88,11 +87,10 @@ def test_short_training_improves_the_return(tmp_path):
     assert last > first + 0.5, (first, last)
 
 
-@pytest.mark.skipif(
-    shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None, reason="no torchrun"
-)
 def test_two_process_run_keeps_replicas_identical(tmp_path):
+    # torchrun ships with the pinned torch, next to this interpreter.
     torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent))
+    assert torchrun is not None, "torchrun not found beside the Python interpreter"
     worker = Path(__file__).with_name("dist_worker.py")
     env = os.environ | {"OMP_NUM_THREADS": "1"}
     subprocess.run(

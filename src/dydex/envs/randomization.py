@@ -12,7 +12,6 @@ e = e0 + U(-0.04, 0.04) becomes its damping ratio through `restitution_to_dampra
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
 from dydex.assets.scene import Scene, restitution_to_dampratio
@@ -109,8 +108,3 @@ class DomainRandomizer:
         if setconst:
             sim.set_const(env_ids, forward=forward)
         return drawn
-
-
-def robot_qvel_adr(model: mujoco.MjModel, joints: tuple[str, ...]) -> np.ndarray:
-    """Velocity addresses of named 1-dof joints. Shape: (len(joints),)."""
-    return np.array([model.jnt_dofadr[model.joint(j).id] for j in joints])
