@@ -4,6 +4,7 @@ dydex view --object cube --out out/view.png
 dydex demos record --source scripted --episodes 180 --out out/demos.h5
 dydex bc train --data out/demos.h5 --out out/bc
 dydex train --profile cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]
+dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import tyro
 
 from dydex.demos.dataset import DemosInfoConfig, info
 from dydex.demos.record import RecordConfig, record
+from dydex.eval.evaluate import EvalConfig
+from dydex.eval.evaluate import run as run_eval
 from dydex.eval.view import ViewConfig, view
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.vision.figure import ThrowGridConfig, throw_grid
@@ -26,6 +29,7 @@ from dydex.vision.pretrain import evaluate as eval_vision
 # "demos record" is `dydex demos record ...`.
 COMMANDS: dict[str, tuple[type, Callable]] = {
     "view": (ViewConfig, view),
+    "eval": (EvalConfig, run_eval),
     "demos record": (RecordConfig, record),
     "demos info": (DemosInfoConfig, info),
     "bc train": (BCTrainConfig, train_bc),

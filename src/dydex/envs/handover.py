@@ -49,6 +49,16 @@ RANDOMIZED_FIELDS = (
 FAILURES = ("object_fell", "catcher_off_target", "palms_too_close", "unintended_contact", "out_of_view")
 
 
+def success_mask(
+    truncated: np.ndarray, catcher_contact: np.ndarray, thrower_contact: np.ndarray
+) -> np.ndarray:
+    """Success (paper §IV): the episode reached its time-out with no failure and, at that last step,
+    the catcher's hand holds the object and the thrower's does not. Each Shape: (num_envs,) bool."""
+    return (
+        np.asarray(truncated, bool) & np.asarray(catcher_contact, bool) & ~np.asarray(thrower_contact, bool)
+    )
+
+
 @dataclass
 class _Group:
     """The envs simulating one object."""
@@ -277,7 +287,7 @@ class HandoverEnv:
         terminated = failed | unstable
         truncated = (self.episode_length >= self.max_episode_length) & ~terminated
         thrower_contact = self._sensor(Scene.hand_object_sensor("thrower")) > 0
-        success = truncated & contact_left & ~thrower_contact
+        success = success_mask(truncated, contact_left, thrower_contact)
         terms = {k: np.where(unstable, 0.0, v) for k, v in terms.items()}
         reward = np.where(unstable, 0.0, reward)
 
@@ -292,6 +302,7 @@ class HandoverEnv:
             "done": done,
             "hit": self.hit.copy(),
             "success": success,
+            "contact": {"catcher": contact_left, "thrower": thrower_contact},
             "episode_length": self.episode_length.copy(),
         }
         self.unstable_count += int(unstable.sum())

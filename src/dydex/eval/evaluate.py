@@ -1,17 +1,27 @@
-"""Deterministic evaluation of a trained policy pair: per-object hit and success rates.
+"""`dydex eval`: deterministic, seeded evaluation of a trained policy pair, per object (paper §IV).
 
-    python -m dydex.eval.evaluate runs/RUN/checkpoint.pt --objects train --episodes 100
+    dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
+    dydex eval --checkpoint runs/RUN --objects my_objects.yaml --episodes 100 --video
 
 The policies act with their means (no sampling). Each object gets `envs_per_object` envs, each of
 which runs the same number of whole episodes from reset, all of them counted (counting the first
 episodes to finish would favour short, failed ones). Seeded: the same seed gives the same table.
+
+Written to `--out`: `eval.md` (the paper's table, failure counts, human-likeness), `eval.csv`
+(one row per object and the average), `eval.json` (everything, with the settings), and with
+`--video` MP4s of the first episode of the first `video_envs` envs (external | head camera).
+Human-likeness (see `dydex.eval.metrics`) is measured per throw; with `--scripted-baseline` the
+scripted human-like thrower (the catcher holding still) runs on the same objects and seeds beside
+the policy, and its figures are written next to the policy's.
 """
 
 from __future__ import annotations
 
-import argparse
+import csv
 import dataclasses
+import io
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,15 +30,43 @@ import torch
 from dydex.envs.adapters import joint_observation, split_action
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
+from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures
 from dydex.rl.config import MAPPOConfig
-from dydex.rl.mappo import Agent, AgentSpec
+from dydex.rl.mappo import Agent, AgentSpec, gaussian_kl
+from dydex.rl.trainer import human_obs
+
+HUMAN_KEYS = ("jerk_rms", "apex", "curvature", "kl_human")
+"""Human-likeness figures, in table order (see `dydex.eval.metrics`)."""
+HUMAN_LABELS = {
+    "jerk_rms": "arm jerk RMS (rad/s^3)",
+    "apex": "arc apex above release (m)",
+    "curvature": "arc curvature (1/m)",
+    "kl_human": "KL(pi* || thrower) per step (nats)",
+}
+
+
+def checkpoint_file(path: Path) -> Path:
+    """`path` itself if it is a file, else `path/checkpoint.pt` (a run directory)."""
+    path = Path(path)
+    file = path / "checkpoint.pt" if path.is_dir() else path
+    if not file.is_file():
+        raise FileNotFoundError(f"checkpoint: no checkpoint file at {file}")
+    if not (file.parent / "config.json").is_file():
+        raise FileNotFoundError(f"checkpoint: no config.json next to {file} (the run's resolved config)")
+    return file
+
+
+def run_config(checkpoint: Path) -> dict:
+    """The resolved training config saved next to a checkpoint."""
+    return json.loads((checkpoint_file(checkpoint).parent / "config.json").read_text())
 
 
 def load_agents(checkpoint: Path, env: HandoverEnv) -> tuple[dict[str, Agent], str]:
     """Actors of a training checkpoint, sized from the run's config.json next to it."""
-    run_cfg = json.loads((Path(checkpoint).parent / "config.json").read_text())
+    file = checkpoint_file(checkpoint)
+    run_cfg = run_config(file)
     algo = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), algo=run_cfg["algo"]["algo"])
-    saved = torch.load(checkpoint, weights_only=False)["agents"]
+    saved = torch.load(file, weights_only=False)["agents"]
     state_dim = env.state_space.shape[0]
     if algo.algo == "mappo":
         specs = [AgentSpec(a, env.observation_spaces[a].shape[0], 13, state_dim) for a in AGENTS]
@@ -42,108 +80,375 @@ def load_agents(checkpoint: Path, env: HandoverEnv) -> tuple[dict[str, Agent], s
     return agents, algo.algo
 
 
-def evaluate(
-    checkpoint: Path,
-    objects: str = "train",
-    episodes: int = 100,
-    seed: int = 0,
-    randomization: bool = True,
-    envs_per_object: int = 50,
-) -> dict:
-    """Per-object hit rate, success rate and failure counts over `episodes` episodes each."""
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    probe = EnvConfig(num_envs=1, objects=objects)
+class PolicyPair:
+    """The trained actors of a checkpoint, acting with their means."""
+
+    name = "policy"
+
+    def __init__(self, checkpoint: Path, env: HandoverEnv) -> None:
+        self.agents, self.algo = load_agents(checkpoint, env)
+
+    def _dists(self, obs: dict) -> dict[str, torch.distributions.Normal]:
+        with torch.no_grad():
+            if self.algo == "mappo":
+                return {
+                    a: self.agents[a].actor.distribution(torch.as_tensor(obs[a], dtype=torch.float32))
+                    for a in AGENTS
+                }
+            joint = torch.as_tensor(joint_observation(obs), dtype=torch.float32)
+            d = self.agents["agent"].actor.distribution(joint)
+            return {
+                "thrower": torch.distributions.Normal(d.loc[:, :13], d.scale[:, :13]),
+                "catcher": torch.distributions.Normal(d.loc[:, 13:], d.scale[:, 13:]),
+            }
+
+    def act(self, env: HandoverEnv, obs: dict) -> tuple[dict[str, np.ndarray], torch.distributions.Normal]:
+        """Mean actions per agent and the thrower's action distribution."""
+        dists = self._dists(obs)
+        if self.algo == "mappo":
+            actions = {a: dists[a].loc.numpy().astype(np.float64) for a in AGENTS}
+        else:
+            joint = np.concatenate([dists[a].loc.numpy() for a in AGENTS], axis=1).astype(np.float64)
+            actions = split_action(joint)
+        return actions, dists["thrower"]
+
+
+class ScriptedPair:
+    """The scripted human-like thrower with the catcher holding still (the demonstrations' source).
+
+    Its "distribution" for the KL figure is a Gaussian at the scripted action with pi*'s sigma, so
+    that KL(pi* || it) = sum_j (mu*_j - a_j)^2 / (2 sigma*_j^2): the policy figure's counterpart.
+    """
+
+    name = "scripted"
+
+    def __init__(self, env: HandoverEnv, seed: int, human_std: torch.Tensor | None) -> None:
+        from dydex.demos.scripted import ScriptedThrower
+
+        self.thrower = ScriptedThrower(env, seed=seed)
+        self.human_std = human_std
+
+    def act(
+        self, env: HandoverEnv, obs: dict
+    ) -> tuple[dict[str, np.ndarray], torch.distributions.Normal | None]:
+        a = self.thrower.act()
+        actions = {"thrower": a, "catcher": env.hold_action()["catcher"]}
+        if self.human_std is None:
+            return actions, None
+        loc = torch.as_tensor(a, dtype=torch.float32)
+        return actions, torch.distributions.Normal(loc, self.human_std.expand_as(loc))
+
+
+@dataclass
+class Rollouts:
+    """What `rollout` measured."""
+
+    outcomes: list[Outcome]
+    frames: dict[int, list[np.ndarray]]
+    """Two-view frames of the first episode of each filmed env."""
+
+
+def rollout(
+    env: HandoverEnv,
+    pair,
+    per_env: int,
+    seed: int,
+    human=None,
+    film: list[int] | None = None,
+    video_height: int = 240,
+    progress: bool = False,
+) -> Rollouts:
+    """Run `per_env` whole episodes in every env of `env`; measure each one.
+
+    Args:
+        pair: `PolicyPair` or `ScriptedPair`.
+        human: pi* (a `HumanPolicy`) for the KL figure, or None.
+        film: envs whose first episode is filmed (two views per control step).
+    """
+    from tqdm import tqdm
+
+    from dydex.eval.video import TwoViewCamera
+
+    n = env.num_envs
+    names = [o.name for o in env.objects]
+    arm = env._idx["thrower"].qpos[:7]
+    obs = env.reset(seed=seed)
+    camera = TwoViewCamera(env, film, video_height) if film else None
+    frames: dict[int, list[np.ndarray]] = {i: [] for i in film or []}
+    filming = set(film or [])
+    buf = [_fresh() for _ in range(n)]
+    finished = np.zeros(n, dtype=int)
+    outcomes: list[Outcome] = []
+    bar = tqdm(total=n * per_env, desc=f"episodes ({pair.name})", disable=not progress, dynamic_ncols=True)
+    try:
+        while (finished < per_env).any():
+            if camera is not None:
+                for i in filming:
+                    frames[i].append(camera.frame(i))
+            q = env._gather("qpos")[:, arm].copy()
+            p_obj = env.object_pos.copy()
+            actions, thrower_dist = pair.act(env, obs)
+            kl = None
+            if human is not None and thrower_dist is not None:
+                with torch.no_grad():
+                    o_star = human_obs(torch.as_tensor(env.state(), dtype=torch.float32))
+                    kl = gaussian_kl(human.distribution(o_star), thrower_dist).numpy()
+            obs, _, _, _, info = env.step(actions)
+            contact = info["contact"]
+            done = info["done"]
+            final_p = info["final_state"][:, 114:117] if done.any() else None
+            for i in range(n):
+                if finished[i] >= per_env:
+                    continue
+                b = buf[i]
+                b["q"].append(q[i])
+                b["p"].append(p_obj[i])
+                b["c"].append(bool(contact["catcher"][i]))
+                b["t"].append(bool(contact["thrower"][i]))
+                if kl is not None:
+                    b["kl"].append(float(kl[i]))
+                if done[i]:
+                    b["p"].append(final_p[i].copy())
+                    failures = tuple(f for f in FAILURES if info["failure_masks"][f][i])
+                    outcome = episode_outcome(
+                        names[env.object_index[i]], b["c"], b["t"], env.max_episode_length, failures
+                    )
+                    if outcome.success != bool(info["success"][i]):
+                        raise RuntimeError("episode_outcome disagrees with the env's success flag")
+                    outcome.human = throw_figures(
+                        np.array(b["q"]), np.array(b["p"]), b["c"], b["t"], env.step_dt
+                    )
+                    if b["kl"]:
+                        window = len(b["kl"]) if not any(b["c"]) else max(b["c"].index(True), 1)
+                        outcome.human["kl_human"] = float(np.mean(b["kl"][:window]))
+                    outcomes.append(outcome)
+                    finished[i] += 1
+                    buf[i] = _fresh()
+                    filming.discard(i)
+                    bar.update(1)
+    finally:
+        bar.close()
+        if camera is not None:
+            camera.close()
+    return Rollouts(outcomes, frames)
+
+
+def _fresh() -> dict[str, list]:
+    return {"q": [], "p": [], "c": [], "t": [], "kl": []}
+
+
+@dataclass
+class EvalConfig:
+    """Evaluate a trained policy pair per object: the paper's table, failures, human-likeness."""
+
+    checkpoint: Path = Path("checkpoints/mappo_cpu_geometric")
+    """A run directory (its checkpoint.pt) or a checkpoint file, with the run's config.json beside it."""
+    objects: str = "train"
+    """"train", "unseen", "all", catalogue names (comma-separated) or a user object file (.yaml/.json)."""
+    episodes: int = 1000
+    """Episodes per object."""
+    seed: int = 0
+    """Seed of the env (targets, randomisation, noise)."""
+    randomization: bool = True
+    """Domain randomisation on (the paper evaluates with it)."""
+    envs_per_object: int = 50
+    """Parallel envs per object (each runs episodes/envs_per_object whole episodes)."""
+    feature_source: str = ""
+    """Override the run's feature source ("geometric", "rgb", "none"); empty: the run's own."""
+    human_policy: Path | None = Path("checkpoints/human/policy.pt")
+    """pi* for the KL figure (skipped if the file does not exist or None)."""
+    scripted_baseline: bool = False
+    """Also run the scripted human-like thrower on the same objects and seed (human-likeness beside)."""
+    out: Path = Path("out/eval")
+    """Directory for eval.md, eval.csv, eval.json and videos/."""
+    video: bool = False
+    """Write MP4s (external | head camera) of the first episode of `video_envs` envs."""
+    video_envs: int = 2
+    """How many envs to film with --video, spread over the objects."""
+    video_height: int = 240
+    """Video frame height, pixels."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "envs_per_object", "video_envs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"EvalConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.video_height < 32:
+            raise ValueError(f"EvalConfig.video_height must be >= 32, got {self.video_height}")
+
+
+def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, int]:
+    """The evaluation env (the run's env settings, `cfg`'s objects) and the episodes per env."""
     from dydex.assets.objects import resolve_objects
 
-    names = [o.name for o in resolve_objects(objects)]
-    envs_per_object = min(envs_per_object, episodes)
-    per_env = -(-episodes // envs_per_object)
-    episodes = per_env * envs_per_object
-    cfg = dataclasses.replace(
-        probe,
-        num_envs=envs_per_object * len(names),
-        randomization=RandomizationConfig(enabled=randomization),
+    run_env = run_config(cfg.checkpoint)["env"]
+    names = resolve_objects(cfg.objects)
+    per_object = min(cfg.envs_per_object, cfg.episodes)
+    per_env = -(-cfg.episodes // per_object)
+    fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    kept = {
+        k: v for k, v in run_env.items() if k in fields and k not in ("randomization", "reward", "objects")
+    }
+    for k in ("target_low", "target_high"):
+        if k in kept:
+            kept[k] = tuple(kept[k])
+    base = EnvConfig(**kept)
+    env_cfg = dataclasses.replace(
+        base,
+        num_envs=per_object * len(names),
+        objects=cfg.objects,
+        feature_source=cfg.feature_source or base.feature_source,
+        randomization=dataclasses.replace(
+            RandomizationConfig(**_randomization(run_env)), enabled=cfg.randomization
+        ),
     )
-    env = HandoverEnv(cfg, seed=seed)
-    agents, algo = load_agents(checkpoint, env)
-    obs = env.reset(seed=seed)
-    done_count = np.zeros(len(names), dtype=int)
-    env_done = np.zeros(env.num_envs, dtype=int)
-    hits = np.zeros(len(names), dtype=int)
-    successes = np.zeros(len(names), dtype=int)
-    failures = {k: np.zeros(len(names), dtype=int) for k in FAILURES}
-    while (done_count < episodes).any():
-        with torch.no_grad():
-            if algo == "mappo":
-                actions = {
-                    a: agents[a].actor(torch.as_tensor(obs[a], dtype=torch.float32)).numpy() for a in AGENTS
-                }
-            else:
-                joint = (
-                    agents["agent"]
-                    .actor(torch.as_tensor(joint_observation(obs), dtype=torch.float32))
-                    .numpy()
-                )
-                actions = split_action(joint)
-        obs, _, _, _, info = env.step({a: v.astype(np.float64) for a, v in actions.items()})
-        for i in np.flatnonzero(info["done"]):
-            k = env.object_index[i]
-            if env_done[i] >= per_env:
-                continue
-            env_done[i] += 1
-            done_count[k] += 1
-            hits[k] += bool(info["hit"][i])
-            successes[k] += bool(info["success"][i])
-            for reason, mask in info["failure_masks"].items():
-                failures[reason][k] += bool(mask[i])
-    table = {
-        name: {
-            "hit_rate": hits[k] / episodes,
-            "success_rate": successes[k] / episodes,
-            "failures": {r: int(failures[r][k]) for r in FAILURES},
-        }
-        for k, name in enumerate(names)
+    return HandoverEnv(env_cfg, seed=cfg.seed), per_env
+
+
+def _randomization(run_env: dict) -> dict:
+    fields = {f.name for f in dataclasses.fields(RandomizationConfig)}
+    out = {k: v for k, v in run_env.get("randomization", {}).items() if k in fields}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in out.items()}
+
+
+def evaluate(cfg: EvalConfig) -> dict:
+    """Run the evaluation, write eval.md / eval.csv / eval.json (and videos); return the result."""
+    file = checkpoint_file(cfg.checkpoint)
+    env, per_env = make_eval_env(cfg)
+    names = [o.name for o in env.objects]
+    human = None
+    if cfg.human_policy is not None and Path(cfg.human_policy).is_file():
+        from dydex.policies.human import load_human_policy
+
+        human = load_human_policy(cfg.human_policy)
+    film = None
+    if cfg.video:
+        per_object = env.num_envs // len(names)
+        picks = np.linspace(0, len(names) - 1, min(cfg.video_envs, len(names))).round().astype(int)
+        film = [int(k) * per_object for k in dict.fromkeys(picks.tolist())]
+        film += [i for i in range(env.num_envs) if i not in film][: cfg.video_envs - len(film)]
+    policy = rollout(
+        env, PolicyPair(file, env), per_env, cfg.seed, human, film, cfg.video_height, cfg.progress
+    )
+    result = {
+        "checkpoint": str(file),
+        "objects": cfg.objects,
+        "episodes_per_object": per_env * (env.num_envs // len(names)),
+        "seed": cfg.seed,
+        "randomization": cfg.randomization,
+        "feature_source": env.cfg.feature_source,
+        "table": summarise(policy.outcomes, names),
     }
-    table["average"] = {
-        "hit_rate": float(np.mean(hits / episodes)),
-        "success_rate": float(np.mean(successes / episodes)),
-    }
-    return {
-        "checkpoint": str(checkpoint),
-        "episodes_per_object": episodes,
-        "seed": seed,
-        "randomization": randomization,
-        "table": table,
-    }
+    if cfg.scripted_baseline:
+        base_env, _ = make_eval_env(dataclasses.replace(cfg, feature_source="geometric"))
+        pair = ScriptedPair(base_env, cfg.seed, None if human is None else human.std.detach())
+        scripted = rollout(base_env, pair, per_env, cfg.seed, human, None, progress=cfg.progress)
+        result["scripted"] = summarise(scripted.outcomes, names)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    (out / "eval.csv").write_text(to_csv(result))
+    (out / "eval.md").write_text(markdown(result) + "\n")
+    if policy.frames:
+        from dydex.eval.video import write_mp4
+
+        result["videos"] = []
+        for i, frames in policy.frames.items():
+            path = write_mp4(frames, out / "videos" / f"{names[env.object_index[i]]}_env{i}.mp4")
+            result["videos"].append(str(path))
+        (out / "eval.json").write_text(json.dumps(result, indent=2))
+    env.close()
+    result["frames"] = policy.frames
+    return result
+
+
+# ---------------------------------------------------------------------------- writers
 
 
 def markdown(result: dict) -> str:
-    """The paper's table layout: one column per object, rows hit and success rate."""
-    names = [k for k in result["table"] if k != "average"]
-    head = "| metric | " + " | ".join(names) + " | avg. |"
-    sep = "|---" * (len(names) + 2) + "|"
-    rows = []
+    """The paper's table (one column per object, rows hit and success rate), then the failure counts
+    and, where measured, the human-likeness figures (policy, and scripted thrower beside it)."""
+    table = result["table"]
+    names = [k for k in table if k != "average"]
+    cols = names + ["average"]
+    head = "| | " + " | ".join(n if n != "average" else "avg." for n in cols) + " |"
+    sep = "|---" * (len(cols) + 1) + "|"
+    lines = [head, sep]
     for metric, label in (("hit_rate", "Hit rate"), ("success_rate", "Success rate")):
-        cells = [f"{100 * result['table'][n][metric]:.0f}%" for n in names + ["average"]]
-        rows.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join([head, sep, *rows])
+        lines.append(f"| {label} | " + " | ".join(f"{100 * table[n][metric]:.1f}%" for n in cols) + " |")
+    lines += ["", "Episodes ending on each failure (one episode can meet several):", "", head, sep]
+    for f in FAILURES:
+        lines.append(f"| {f} | " + " | ".join(str(table[n]["failures"][f]) for n in cols) + " |")
+    if "human" in table["average"]:
+        lines += ["", "Human-likeness of the throws (means per object):", "", head, sep]
+        for source, label in (("table", "policy"), ("scripted", "scripted")):
+            if source not in result:
+                continue
+            for k in HUMAN_KEYS:
+                if k in result[source]["average"].get("human", {}):
+                    cells = [_fmt(result[source][n].get("human", {}).get(k, float("nan"))) for n in cols]
+                    lines.append(f"| {HUMAN_LABELS[k]}, {label} | " + " | ".join(cells) + " |")
+    if "scripted" in result:
+        s = result["scripted"]["average"]
+        lines += [
+            "",
+            f"Scripted thrower (catcher holding still): hit {100 * s['hit_rate']:.1f}%, "
+            f"success {100 * s['success_rate']:.1f}%.",
+        ]
+    return "\n".join(lines)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description="Evaluate a dydex checkpoint per object.")
-    parser.add_argument("checkpoint", type=Path)
-    parser.add_argument("--objects", default="train")
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-randomization", action="store_true")
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args()
-    result = evaluate(args.checkpoint, args.objects, args.episodes, args.seed, not args.no_randomization)
-    print(markdown(result))
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
+def _fmt(x: float) -> str:
+    if not np.isfinite(x):
+        return "–"
+    return f"{x:.3g}"
 
 
-if __name__ == "__main__":
-    main()
+def to_csv(result: dict) -> str:
+    """One row per object and the average: episodes, rates, failure counts, human-likeness."""
+    table = result["table"]
+    human = list(HUMAN_KEYS)
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    writer.writerow(["object", "episodes", "hit_rate", "success_rate", *FAILURES, *human])
+    for name, row in table.items():
+        h = row.get("human", {})
+        writer.writerow(
+            [name, row["episodes"], f"{row['hit_rate']:.6f}", f"{row['success_rate']:.6f}"]
+            + [row["failures"][f] for f in FAILURES]
+            + [f"{h[k]:.6g}" if k in h else "" for k in human]
+        )
+    return buf.getvalue()
+
+
+def read_csv(text: str) -> dict[str, dict[str, float]]:
+    """Parse `to_csv` output back: object -> column -> number (NaN for empty cells)."""
+    rows = csv.DictReader(io.StringIO(text))
+    return {
+        r["object"]: {k: float(v) if v != "" else float("nan") for k, v in r.items() if k != "object"}
+        for r in rows
+    }
+
+
+def read_markdown(text: str) -> dict[str, dict[str, float]]:
+    """Parse the hit and success rows of `markdown` output: object -> metric -> rate in [0, 1]."""
+    lines = [ln for ln in text.splitlines() if ln.startswith("|")]
+    names = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+    out: dict[str, dict[str, float]] = {("average" if n == "avg." else n): {} for n in names}
+    for ln in lines[2:4]:
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        metric = {"Hit rate": "hit_rate", "Success rate": "success_rate"}[cells[0]]
+        for n, c in zip(out, cells[1:], strict=True):
+            out[n][metric] = float(c.rstrip("%")) / 100
+    return out
+
+
+def run(cfg: EvalConfig) -> str:
+    """`dydex eval`: evaluate, print the table, say where the files went."""
+    result = evaluate(cfg)
+    text = markdown(result)
+    where = f"\nwritten: {cfg.out}/eval.md, eval.csv, eval.json"
+    if result.get("videos"):
+        where += "\nvideos: " + ", ".join(result["videos"])
+    return text + where
