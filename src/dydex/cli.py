@@ -21,6 +21,7 @@ from dydex.eval.evaluate import EvalConfig
 from dydex.eval.evaluate import run as run_eval
 from dydex.eval.view import ViewConfig, view
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
+from dydex.rl.distill import DistillConfig, distill
 from dydex.vision.figure import ThrowGridConfig, throw_grid
 from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, pretrain
 from dydex.vision.pretrain import evaluate as eval_vision
@@ -30,6 +31,7 @@ from dydex.vision.pretrain import evaluate as eval_vision
 COMMANDS: dict[str, tuple[type, Callable]] = {
     "view": (ViewConfig, view),
     "eval": (EvalConfig, run_eval),
+    "distill": (DistillConfig, distill),
     "demos record": (RecordConfig, record),
     "demos info": (DemosInfoConfig, info),
     "bc train": (BCTrainConfig, train_bc),

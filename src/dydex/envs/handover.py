@@ -157,6 +157,11 @@ class HandoverEnv:
         self.target = np.zeros((n, 3))
         self.hit = np.zeros(n, dtype=bool)
         self.history = np.zeros((n, self.cfg.history, FEATURE_DIM))
+        # The geometric features' history when the env's own source is another (e.g. rgb): the
+        # privileged observations a teacher trained on geometric features acts on (distillation).
+        self.geometric_history = (
+            None if self.feature_source is self.geometric_features else self.history.copy()
+        )
         self.obs_bias = {a: np.zeros((n, obs_dims[a])) for a in AGENTS}
         self.action_bias = {a: np.zeros((n, ACTION_DIM)) for a in AGENTS}
         self.background_noise = np.zeros(n, dtype=bool)
@@ -257,6 +262,8 @@ class HandoverEnv:
         f_geo = self.geometric_features(self)
         features = f_geo if self.feature_source is self.geometric_features else self.feature_source(self)
         self.history = np.concatenate([features[:, None], self.history[:, :-1]], axis=1)
+        if self.geometric_history is not None:
+            self.geometric_history = np.concatenate([f_geo[:, None], self.geometric_history[:, :-1]], axis=1)
 
         obj_pos = self.object_pos
         catcher_palm, thrower_palm = self.palm_pos("catcher"), self.palm_pos("thrower")
@@ -341,6 +348,24 @@ class HandoverEnv:
             out[agent] = np.tile(a, (self.num_envs, 1))
         return out
 
+    def privileged_observations(self) -> dict[str, np.ndarray]:
+        """The current observations with f (and the catcher's history of it) from the geometric source,
+        unrendered and exact, in place of the env's own source: what a teacher trained on geometric
+        features acts on while a student learns from the rendered ones. The same noise and bias as
+        the observations. Per agent, Shape: (num_envs, obs_dim)."""
+        if self._obs is None:
+            raise RuntimeError("HandoverEnv.privileged_observations() needs reset() first")
+        out = {a: o.copy() for a, o in self._obs.items()}
+        if self.geometric_history is None:
+            return out
+        n = self.num_envs
+        own = {"thrower": self.history[:, 0], "catcher": self.history.reshape(n, -1)}
+        geo = {"thrower": self.geometric_history[:, 0], "catcher": self.geometric_history.reshape(n, -1)}
+        f = slice(13 + 3, None)  # obs = (q 13, p_target 3, f ...)
+        for a in AGENTS:
+            out[a][:, f] += geo[a] - own[a]
+        return out
+
     def state_from(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The critic state for given observations and the current physics. Shape: (num_envs, 120)."""
         saved, self._obs = self._obs, obs
@@ -364,6 +389,8 @@ class HandoverEnv:
             k: getattr(self, k).copy()
             for k in ("episode_length", "target", "hit", "history", "background_noise")
         }
+        if self.geometric_history is not None:
+            arrays["geometric_history"] = self.geometric_history.copy()
         return {
             "groups": groups,
             "arrays": arrays,
@@ -509,6 +536,8 @@ class HandoverEnv:
         self.episode_length[env_ids] = 0
         self.hit[env_ids] = False
         self.history[env_ids] = self.feature_source(self, env_ids)[:, None, :]
+        if self.geometric_history is not None:
+            self.geometric_history[env_ids] = self.geometric_features(self, env_ids)[:, None, :]
 
 
 _BIND = (

@@ -1,0 +1,260 @@
+"""`dydex distill`: DAgger from a teacher policy pair on privileged (geometric) features into a
+student pair that sees f from rendered head-camera images (the `rgb` feature source).
+
+    dydex distill --teacher checkpoints/mappo_cpu_geometric --out runs/distill_rgb
+
+The teacher acts on `HandoverEnv.privileged_observations()` (the same observations with f from the
+exact geometric source), the student on the env's own observations (f from the frozen pretrained
+encoder on the rendered 96 px frames). Round k of DAgger (Ross et al. 2011) rolls out
+`steps_per_round` control steps in which each env follows the teacher with probability beta_k
+(beta_0 = 1, then beta_k = beta_decay^k) and the student otherwise, labels every visited student
+observation with the teacher's mean action (clipped to the action bounds, as the env does), adds
+it to the aggregated dataset, and fits the student's mean to the labels (MSE) for `epochs` epochs.
+The student starts as a copy of the teacher (networks and critic) with its observation
+normaliser refitted on the first round's data; its sigma is the teacher's. The result is a training checkpoint
+(`checkpoint.pt`, `config.json`) that `dydex eval`, `dydex train --init-from` (RL fine-tuning)
+and `dydex demo` read.
+
+Crash-safe: after each round the student, its optimisers, the generators, the env and the dataset
+are written atomically; running the same command again continues from the last finished round.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dydex.envs.handover import AGENTS, HandoverEnv
+
+
+@dataclass
+class DistillConfig:
+    """DAgger distillation of a geometric-feature policy pair into an RGB-feature one."""
+
+    teacher: Path = Path("checkpoints/mappo_cpu_geometric")
+    """Run directory (or checkpoint file) of the teacher, trained on geometric features."""
+    out: Path = Path("runs/distill_rgb")
+    """Run directory of the student (continued if it holds a checkpoint)."""
+    feature_source: str = "rgb"
+    """The student's feature source."""
+    objects: str = "train"
+    """Objects of the distillation env."""
+    num_envs: int = 36
+    """Parallel envs (spread over the objects)."""
+    rounds: int = 20
+    """DAgger rounds."""
+    steps_per_round: int = 90
+    """Control steps rolled out per round (all envs)."""
+    beta_decay: float = 0.5
+    """beta_k = beta_decay^k: the share of envs that follow the teacher in round k."""
+    epochs: int = 10
+    """Epochs over the aggregated dataset per round."""
+    minibatch_size: int = 512
+    """Samples per gradient step."""
+    lr: float = 3e-4
+    """Adam learning rate of the student actors."""
+    seed: int = 0
+    """Seed of the env, the teacher/student choice and the minibatches."""
+    randomization: bool = True
+    """Domain randomisation on while distilling."""
+    time_budget_s: float = 0.0
+    """Stop after the round that passes this many seconds (0: no limit)."""
+    torch_threads: int = 1
+    """torch intra-op threads (rendering and the encoder share the cores)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_envs", "rounds", "steps_per_round", "epochs", "minibatch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.beta_decay <= 1.0:
+            raise ValueError(f"DistillConfig.beta_decay must be in [0, 1], got {self.beta_decay}")
+        if self.lr <= 0:
+            raise ValueError(f"DistillConfig.lr must be > 0, got {self.lr}")
+        if self.time_budget_s < 0:
+            raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+
+
+class Distiller:
+    """State of one DAgger run (see the module doc)."""
+
+    def __init__(self, cfg: DistillConfig) -> None:
+        from dydex.envs.config import EnvConfig, RandomizationConfig
+        from dydex.eval.evaluate import checkpoint_file, load_agents, run_config
+
+        self.cfg = cfg
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        teacher_file = checkpoint_file(cfg.teacher)
+        self.teacher_config = run_config(teacher_file)
+        if self.teacher_config["algo"]["algo"] != "mappo":
+            raise ValueError("DistillConfig.teacher must be a mappo run (two agents)")
+        env_cfg = EnvConfig(
+            num_envs=cfg.num_envs,
+            objects=cfg.objects,
+            feature_source=cfg.feature_source,
+            randomization=RandomizationConfig(enabled=cfg.randomization),
+        )
+        self.env = HandoverEnv(env_cfg, seed=cfg.seed)
+        self.teacher, _ = load_agents(teacher_file, self.env)
+        self.student = {a: copy.deepcopy(self.teacher[a]).train() for a in AGENTS}
+        self.optimizers = {
+            a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
+        }
+        self.rng = np.random.default_rng(cfg.seed)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.data: dict[str, list[np.ndarray]] = {f"{a}_{k}": [] for a in AGENTS for k in ("obs", "label")}
+        self.round = 0
+        self.elapsed = 0.0
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        if (self.out / "checkpoint.pt").exists():
+            self._load()
+        else:
+            self.env.reset(seed=cfg.seed)
+
+    # ------------------------------------------------------------------ one round
+
+    def collect(self, beta: float) -> dict[str, float]:
+        """Roll out one round; aggregate (student obs, teacher label). Returns episode statistics."""
+        env = self.env
+        follow_teacher = self.rng.random(env.num_envs) < beta
+        episodes = hits = successes = 0
+        for _ in range(self.cfg.steps_per_round):
+            own, privileged = env._obs, env.privileged_observations()
+            actions = {}
+            with torch.no_grad():
+                for a in AGENTS:
+                    # The env clips actions to [-1, 1]: the clipped mean is what the teacher does.
+                    teacher = self.teacher[a].actor(torch.as_tensor(privileged[a], dtype=torch.float32))
+                    label = teacher.clamp(-1.0, 1.0).numpy()
+                    mine = self.student[a].actor(torch.as_tensor(own[a], dtype=torch.float32)).numpy()
+                    self.data[f"{a}_obs"].append(own[a].astype(np.float32))
+                    self.data[f"{a}_label"].append(label)
+                    actions[a] = np.where(follow_teacher[:, None], label, mine).astype(np.float64)
+            _, _, _, _, info = env.step(actions)
+            done = info["done"]
+            if done.any():
+                episodes += int(done.sum())
+                hits += int(info["hit"][done].sum())
+                successes += int(info["success"][done].sum())
+                # A finished env draws its next follower for the new episode.
+                follow_teacher[done] = self.rng.random(int(done.sum())) < beta
+        n = max(episodes, 1)
+        return {"episodes": episodes, "hit_rate": hits / n, "success_rate": successes / n}
+
+    def fit(self) -> dict[str, float]:
+        """Epochs of MSE between the student's mean and the teacher's labels, per agent."""
+        losses = {}
+        for a in AGENTS:
+            obs = torch.as_tensor(np.concatenate(self.data[f"{a}_obs"]))
+            label = torch.as_tensor(np.concatenate(self.data[f"{a}_label"]))
+            actor = self.student[a].actor
+            if self.round == 0:  # the student's f is distributed differently from the teacher's
+                actor.obs_norm.mean.copy_(obs.double().mean(0))
+                actor.obs_norm.var.copy_(obs.double().var(0))
+                actor.obs_norm.count.fill_(float(len(obs)))
+            total, steps = 0.0, 0
+            for _ in range(self.cfg.epochs):
+                order = torch.randperm(len(obs), generator=self.generator)
+                for start in range(0, len(obs), self.cfg.minibatch_size):
+                    idx = order[start : start + self.cfg.minibatch_size]
+                    loss = torch.mean((actor(obs[idx]) - label[idx]) ** 2)
+                    self.optimizers[a].zero_grad()
+                    loss.backward()
+                    self.optimizers[a].step()
+                    total, steps = total + loss.item(), steps + 1
+            losses[f"{a}_mse"] = total / max(steps, 1)
+            with torch.no_grad():
+                losses[f"{a}_mse_final"] = torch.mean((actor(obs) - label) ** 2).item()
+        return losses
+
+    def run(self) -> Path:
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        start = time.perf_counter() - self.elapsed
+        bar = tqdm(total=cfg.rounds, initial=self.round, desc="DAgger rounds", dynamic_ncols=True)
+        while self.round < cfg.rounds:
+            beta = cfg.beta_decay**self.round
+            stats = self.collect(beta)
+            losses = self.fit()
+            self.round += 1
+            self.elapsed = time.perf_counter() - start
+            row = {
+                "round": self.round,
+                "beta": beta,
+                "samples": sum(len(x) for x in self.data["thrower_obs"]),
+                "wall_clock_s": self.elapsed,
+            }
+            row |= stats | losses
+            self._log(row)
+            self._save()
+            bar.update(1)
+            bar.set_postfix(mse=f"{losses['catcher_mse_final']:.4f}", hit=f"{stats['hit_rate']:.2f}")
+            if cfg.time_budget_s and self.elapsed >= cfg.time_budget_s:
+                break
+        bar.close()
+        return self.out
+
+    # ------------------------------------------------------------------ files
+
+    def _log(self, row: dict) -> None:
+        path = self.out / "progress.csv"
+        new = not path.exists()
+        with path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def _save(self) -> None:
+        config = copy.deepcopy(self.teacher_config)
+        config["env"] = json.loads(json.dumps(dataclasses.asdict(self.env.cfg), default=str))
+        config["distill"] = json.loads(json.dumps(dataclasses.asdict(self.cfg), default=str))
+        config["profile"] = f"dagger from {self.cfg.teacher}"
+        (self.out / "config.json").write_text(json.dumps(config, indent=2))
+        data = {k: np.concatenate(v) for k, v in self.data.items()}
+        tmp = self.out / "dataset.npz.tmp"
+        with tmp.open("wb") as f:
+            np.savez(f, **data)
+        os.replace(tmp, self.out / "dataset.npz")
+        ckpt = {
+            "agents": {a: self.student[a].state_dict() for a in AGENTS},
+            "optimizers": {a: o.state_dict() for a, o in self.optimizers.items()},
+            "round": self.round,
+            "elapsed": self.elapsed,
+            "rng": self.rng.bit_generator.state,
+            "generator": self.generator.get_state(),
+            "env": self.env.state_dict(),
+        }
+        tmp = self.out / "checkpoint.pt.tmp"
+        torch.save(ckpt, tmp)
+        os.replace(tmp, self.out / "checkpoint.pt")
+
+    def _load(self) -> None:
+        ckpt = torch.load(self.out / "checkpoint.pt", weights_only=False)
+        for a in AGENTS:
+            self.student[a].load_state_dict(ckpt["agents"][a])
+            self.optimizers[a].load_state_dict(ckpt["optimizers"][a])
+        self.round, self.elapsed = ckpt["round"], ckpt["elapsed"]
+        self.rng.bit_generator.state = ckpt["rng"]
+        self.generator.set_state(ckpt["generator"])
+        self.env.load_state_dict(ckpt["env"])
+        if self.env._obs is None:
+            self.env.reset(seed=self.cfg.seed)
+        data = np.load(self.out / "dataset.npz")
+        self.data = {k: [data[k]] for k in self.data}
+
+
+def distill(cfg: DistillConfig) -> Path:
+    """Run (or continue) a DAgger distillation; return the student's run directory."""
+    return Distiller(cfg).run()
