@@ -1,5 +1,6 @@
 """The `dydex` command: one subcommand per pipeline stage, each a thin wrapper over a library call.
 
+dydex demo                                   # the committed RGB policy: table, MP4, frame strip
 dydex view --object cube --out out/view.png
 dydex demos record --source scripted --episodes 180 --out out/demos.h5
 dydex bc train --data out/demos.h5 --out out/bc
@@ -17,8 +18,20 @@ import tyro
 
 from dydex.demos.dataset import DemosInfoConfig, info
 from dydex.demos.record import RecordConfig, record
+from dydex.eval.ablate import AblateConfig, ablate
+from dydex.eval.demo import DemoConfig, demo
 from dydex.eval.evaluate import EvalConfig
 from dydex.eval.evaluate import run as run_eval
+from dydex.eval.plots import (
+    CurvesConfig,
+    StripConfig,
+    SweepConfig,
+    TrajectoriesConfig,
+    curves,
+    frame_strip,
+    sweep,
+    trajectories,
+)
 from dydex.eval.view import ViewConfig, view
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.rl.distill import DistillConfig, distill
@@ -32,6 +45,12 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "view": (ViewConfig, view),
     "eval": (EvalConfig, run_eval),
     "distill": (DistillConfig, distill),
+    "ablate": (AblateConfig, ablate),
+    "demo": (DemoConfig, demo),
+    "plot curves": (CurvesConfig, curves),
+    "plot sweep": (SweepConfig, sweep),
+    "plot trajectories": (TrajectoriesConfig, trajectories),
+    "plot strip": (StripConfig, frame_strip),
     "demos record": (RecordConfig, record),
     "demos info": (DemosInfoConfig, info),
     "bc train": (BCTrainConfig, train_bc),
@@ -45,6 +64,7 @@ GROUPS = {
     "demos": "Human demonstrations: record them, summarise a file.",
     "bc": "The human policy pi*: train it, evaluate it.",
     "vision": "The vision encoder: pretrain it on mask labels, evaluate it per object, draw a throw.",
+    "plot": "Figures: learning curves, the lambda_reg sweep, object paths, a two-view frame strip.",
 }
 
 

@@ -157,6 +157,7 @@ def rollout(
     film: list[int] | None = None,
     video_height: int = 240,
     progress: bool = False,
+    keep_paths: bool = False,
 ) -> Rollouts:
     """Run `per_env` whole episodes in every env of `env`; measure each one.
 
@@ -164,6 +165,7 @@ def rollout(
         pair: `PolicyPair` or `ScriptedPair`.
         human: pi* (a `HumanPolicy`) for the KL figure, or None.
         film: envs whose first episode is filmed (two views per control step).
+        keep_paths: keep each episode's object path and p_target in its `Outcome`.
     """
     from tqdm import tqdm
 
@@ -201,6 +203,8 @@ def rollout(
                 if finished[i] >= per_env:
                     continue
                 b = buf[i]
+                if not b["q"]:
+                    b["target"] = env.target[i].copy()
                 b["q"].append(q[i])
                 b["p"].append(p_obj[i])
                 b["c"].append(bool(contact["catcher"][i]))
@@ -221,6 +225,9 @@ def rollout(
                     if b["kl"]:
                         window = len(b["kl"]) if not any(b["c"]) else max(b["c"].index(True), 1)
                         outcome.human["kl_human"] = float(np.mean(b["kl"][:window]))
+                    if keep_paths:
+                        outcome.path = np.array(b["p"])
+                        outcome.target = b["target"]
                     outcomes.append(outcome)
                     finished[i] += 1
                     buf[i] = _fresh()

@@ -46,6 +46,10 @@ class Outcome:
     """The failure conditions met at the last step (several can hold at once)."""
     human: dict[str, float] = field(default_factory=dict)
     """Human-likeness figures of the throw (see the module doc), if measured."""
+    path: np.ndarray | None = None
+    """Object position before each step and after the last (m), if kept. Shape: (T + 1, 3)."""
+    target: np.ndarray | None = None
+    """p_target (m), if kept. Shape: (3,)."""
 
 
 def episode_outcome(

@@ -90,13 +90,24 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int = 30) -> Path:
     return path
 
 
-def strip(frames: list[np.ndarray], count: int = 6) -> np.ndarray:
-    """`count` frames evenly spread over an episode, stacked top to bottom (external | head per row)."""
+def strip(frames: list[np.ndarray], count: int = 6, split: int | None = None) -> np.ndarray:
+    """`count` frames evenly spread over an episode, left to right in time.
+
+    Each column is one two-view frame of `TwoViewCamera`, its external view on top of its head view
+    (split at column `split` of the frame; default: the frame's white 4-pixel gap).
+    """
     if not frames:
         raise ValueError("strip needs at least one frame")
     picks = np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int)
-    rows = []
+    h, w = frames[0].shape[:2]
+    if split is None:
+        split = h * 4 // 3  # TwoViewCamera: external (4/3 h wide), 4-pixel gap, head (h wide)
+    columns = []
     for k in picks:
-        rows.append(frames[k])
-        rows.append(np.full((4, frames[k].shape[1], 3), 255, dtype=np.uint8))
-    return np.concatenate(rows[:-1], axis=0)
+        external, head = frames[k][:, :split], frames[k][:, split + 4 :]
+        pad = external.shape[1] - head.shape[1]
+        head = np.pad(head, ((0, 0), (pad // 2, pad - pad // 2), (0, 0)), constant_values=255)
+        gap = np.full((4, external.shape[1], 3), 255, dtype=np.uint8)
+        columns.append(np.concatenate([external, gap, head], axis=0))
+        columns.append(np.full((columns[-1].shape[0], 4, 3), 255, dtype=np.uint8))
+    return np.concatenate(columns[:-1], axis=1)
