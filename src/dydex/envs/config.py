@@ -117,6 +117,11 @@ class EnvConfig:
     joint_noise: float = 0.02
     """Half-width (radians) of the uniform noise on the catcher's arm joints at reset (the thrower's
     gets a tenth of it, so that its grasp stays intact)."""
+    catch_start_prob: float = 0.0
+    """Training curriculum (not the paper's task): the share of episodes that start with the object
+    resting in the catcher's palm instead of the thrower's (the grasp keyframe mirrored), so that
+    the catcher meets "hold it" states early. Such episodes are flagged in `info["catch_start"]`
+    and left out of the trainer's hit and success rates. 0 for evaluation."""
     min_object_height: float = 0.1
     """Failure: object below this height (m)."""
     max_target_distance: float = 0.4
@@ -131,6 +136,8 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if self.num_envs < 1:
             raise ValueError(f"EnvConfig.num_envs must be >= 1, got {self.num_envs}")
+        if not 0.0 <= self.catch_start_prob <= 1.0:
+            raise ValueError(f"EnvConfig.catch_start_prob must be in [0, 1], got {self.catch_start_prob}")
         if self.num_threads < 0:
             raise ValueError(f"EnvConfig.num_threads must be >= 0, got {self.num_threads}")
         if not self.episode_length_s > 0:

@@ -165,9 +165,44 @@ class HandoverEnv:
         self.obs_bias = {a: np.zeros((n, obs_dims[a])) for a in AGENTS}
         self.action_bias = {a: np.zeros((n, ACTION_DIM)) for a in AGENTS}
         self.background_noise = np.zeros(n, dtype=bool)
+        self.catch_start = np.zeros(n, dtype=bool)
+        self._palm_grasp = [self._palm_grasp_pose(g) for g in self._groups]
         self.unstable_count = 0
         self._obs: dict[str, np.ndarray] | None = None
         self._cache: dict[str, np.ndarray] | None = None
+
+    def _palm_grasp_pose(self, g: _Group) -> tuple[np.ndarray, np.ndarray]:
+        """The object's pose in the thrower's palm-site frame at the grasp keyframe, mirrored across
+        the palm's lateral axis for the catcher: (offset (3,), rotation (3, 3)) in the palm frame."""
+        data = g.sim.get_data(0)
+        mujoco.mj_resetDataKeyframe(g.sim.model, data, self._grasp_key)
+        mujoco.mj_forward(g.sim.model, data)
+        site = self._idx["thrower"].palm_site
+        rot = data.site_xmat[site].reshape(3, 3)
+        offset = rot.T @ (data.xpos[self._obj_body] - data.site_xpos[site])
+        offset[1] = -offset[1]  # the palm's y axis is lateral (thumb side): mirrored for the other hand
+        return offset, rot.T @ data.xmat[self._obj_body].reshape(3, 3)
+
+    def _place_in_catcher_palm(self, g: _Group, k: int, local: np.ndarray) -> None:
+        """Move the object of the given envs of group k into the catcher's palm, at rest."""
+        offset, rel = self._palm_grasp[k]
+        model = g.sim.model
+        site = self._idx["catcher"].palm_site
+        pos = g.sim.data("site_xpos")[local, site]
+        # site_xmat is not bound (not read per step): the palm body's frame times the site's own.
+        local_rot = np.empty(9)
+        mujoco.mju_quat2Mat(local_rot, model.site_quat[site])
+        body_rot = g.sim.data("xmat")[local, model.site_bodyid[site]].reshape(-1, 3, 3)
+        rot = body_rot @ local_rot.reshape(3, 3)
+        qpos, qvel = g.sim.qpos, g.sim.qvel
+        adr, vdr = self._obj_qpos, self._obj_qvel
+        for j, e in enumerate(local):
+            qpos[e, adr : adr + 3] = pos[j] + rot[j] @ offset
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, (rot[j] @ rel).reshape(-1))
+            qpos[e, adr + 3 : adr + 7] = quat
+            qvel[e, vdr : vdr + 6] = 0.0
+        g.sim.forward(local)
 
     # ------------------------------------------------------------------ gathering
 
@@ -310,6 +345,7 @@ class HandoverEnv:
             "hit": self.hit.copy(),
             "success": success,
             "contact": {"catcher": contact_left, "thrower": thrower_contact},
+            "catch_start": self.catch_start.copy(),
             "episode_length": self.episode_length.copy(),
         }
         self.unstable_count += int(unstable.sum())
@@ -387,7 +423,7 @@ class HandoverEnv:
             groups.append({"state": g.sim.get_state(), "params": params})
         arrays = {
             k: getattr(self, k).copy()
-            for k in ("episode_length", "target", "hit", "history", "background_noise")
+            for k in ("episode_length", "target", "hit", "history", "background_noise", "catch_start")
         }
         if self.geometric_history is not None:
             arrays["geometric_history"] = self.geometric_history.copy()
@@ -505,7 +541,10 @@ class HandoverEnv:
         cfg, rng = self.cfg, self.rng
         env_ids = np.asarray(env_ids, dtype=np.int64)
         self.target[env_ids] = rng.uniform(cfg.target_low, cfg.target_high, size=(len(env_ids), 3))
-        for g in self._groups:
+        self.catch_start[env_ids] = (
+            rng.random(len(env_ids)) < cfg.catch_start_prob if cfg.catch_start_prob else False
+        )
+        for k, g in enumerate(self._groups):
             mask = np.isin(g.env_ids, env_ids)
             local = np.flatnonzero(mask)
             if local.size == 0:
@@ -521,6 +560,9 @@ class HandoverEnv:
                 )
             g.sim.data("mocap_pos")[local, self._target_mocap] = self.target[g.env_ids[local]]
             g.sim.forward(local)
+            caught = local[self.catch_start[g.env_ids[local]]]
+            if caught.size:
+                self._place_in_catcher_palm(g, k, caught)
         n = len(env_ids)
         noise = cfg.randomization
         for a in AGENTS:

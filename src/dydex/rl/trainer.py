@@ -166,11 +166,14 @@ class Trainer:
             truncs.append(torch.as_tensor(trunc["thrower"]))
             self._episode_return += rew["thrower"]
             if done.any():
-                episodes["count"] += int(done.sum())
-                episodes["success"] += int(info["success"][done].sum())
-                episodes["hit"] += int(info["hit"][done].sum())
-                episodes["return"] += self._episode_return[done].tolist()
-                episodes["length"] += info["episode_length"][done].tolist()
+                # Curriculum episodes that started with the object in the catcher's palm are not
+                # handovers: they are left out of the episode statistics.
+                handover = done & ~info["catch_start"]
+                episodes["count"] += int(handover.sum())
+                episodes["success"] += int(info["success"][handover].sum())
+                episodes["hit"] += int(info["hit"][handover].sum())
+                episodes["return"] += self._episode_return[handover].tolist()
+                episodes["length"] += info["episode_length"][handover].tolist()
                 self._episode_return[done] = 0.0
             for k, v in info["failures"].items():
                 fails[k] += v
