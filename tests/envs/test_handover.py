@@ -233,3 +233,53 @@ def test_state_dict_round_trip_continues_bit_for_bit():
     out = [other.step(a)[0]["catcher"] for a in actions]
     for x, y in zip(ref, out, strict=True):
         assert np.array_equal(x, y)
+
+
+def test_privileged_observations_carry_the_geometric_features():
+    cfg = EnvConfig(
+        num_envs=4,
+        objects="cube,sphere",
+        feature_source="none",
+        randomization=RandomizationConfig(enabled=False),
+    )
+    env = HandoverEnv(cfg, seed=0)
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.hold_action())
+    own, privileged = env._obs, env.privileged_observations()
+    exact = env.geometric_features(env)
+    assert np.abs(exact).sum() > 0
+    np.testing.assert_array_equal(own["thrower"][:, 16:], 0.0)  # the "none" source: f = 0
+    np.testing.assert_allclose(privileged["thrower"][:, 16:], exact)
+    np.testing.assert_allclose(privileged["catcher"][:, 16:24], exact)  # f_t leads the history
+    np.testing.assert_allclose(privileged["catcher"][:, 24:], env.geometric_history[:, 1:].reshape(4, -1))
+    for a in AGENTS:  # proprioception and p_target are the agent's own
+        np.testing.assert_array_equal(privileged[a][:, :16], own[a][:, :16])
+    geometric = HandoverEnv(dataclasses.replace(cfg, feature_source="geometric"), seed=0)
+    geometric.reset(seed=0)
+    assert geometric.geometric_history is None
+    np.testing.assert_array_equal(geometric.privileged_observations()["catcher"], geometric._obs["catcher"])
+
+
+def test_catch_start_puts_the_object_at_rest_in_the_catchers_palm():
+    cfg = EnvConfig(
+        num_envs=4,
+        objects="cube,cylinder",
+        catch_start_prob=1.0,
+        randomization=RandomizationConfig(enabled=False),
+    )
+    env = HandoverEnv(cfg, seed=0)
+    env.reset(seed=0)
+    assert env.catch_start.all()
+    to_catcher = np.linalg.norm(env.object_pos - env.palm_pos("catcher"), axis=1)
+    to_thrower = np.linalg.norm(env.object_pos - env.palm_pos("thrower"), axis=1)
+    assert (to_catcher < 0.08).all() and (to_thrower > 0.2).all()
+    _, _, _, _, info = env.step(env.hold_action())
+    assert info["catch_start"].all() and info["contact"]["catcher"].all()
+    assert not info["contact"]["thrower"].any()
+    off = HandoverEnv(dataclasses.replace(cfg, catch_start_prob=0.0), seed=0)
+    off.reset(seed=0)
+    assert not off.catch_start.any()
+    assert (np.linalg.norm(off.object_pos - off.palm_pos("thrower"), axis=1) < 0.08).all()
+    with pytest.raises(ValueError, match=r"EnvConfig.catch_start_prob must be in \[0, 1\]"):
+        EnvConfig(catch_start_prob=1.5)

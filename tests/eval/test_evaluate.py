@@ -1,0 +1,135 @@
+"""`dydex eval`: determinism, the table writers read back, user object files, videos, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from dydex.assets.objects import ObjectSpec, save_object_file
+from dydex.envs.handover import FAILURES
+from dydex.eval.evaluate import EvalConfig, evaluate, markdown, read_csv, read_markdown, to_csv
+
+CHECKPOINT = Path(__file__).parents[2] / "checkpoints" / "mappo_cpu_geometric"
+
+
+def _small(tmp_path: Path, **kw) -> EvalConfig:
+    base = dict(
+        checkpoint=CHECKPOINT,
+        objects="cube,sphere",
+        episodes=2,
+        envs_per_object=2,
+        seed=3,
+        out=tmp_path,
+        progress=False,
+    )
+    return EvalConfig(**(base | kw))
+
+
+def test_same_seed_same_table_and_files_read_back(tmp_path):
+    a = evaluate(_small(tmp_path / "a"))
+    b = evaluate(_small(tmp_path / "b"))
+    assert a["table"] == b["table"]
+    table = a["table"]
+    assert list(table) == ["cube", "sphere", "average"]
+    for name in ("cube", "sphere"):
+        assert table[name]["episodes"] == 2
+        assert 0.0 <= table[name]["success_rate"] <= table[name]["hit_rate"] <= 1.0
+        assert set(table[name]["failures"]) == set(FAILURES)
+        for k in ("jerk_rms", "kl_human"):
+            assert np.isfinite(table[name]["human"][k])
+    # Every file says the same as the returned table.
+    saved = json.loads((tmp_path / "a" / "eval.json").read_text())
+    assert saved["table"] == json.loads(json.dumps(table))
+    csv_rows = read_csv((tmp_path / "a" / "eval.csv").read_text())
+    md_rows = read_markdown((tmp_path / "a" / "eval.md").read_text())
+    for name in ("cube", "sphere", "average"):
+        assert csv_rows[name]["hit_rate"] == pytest.approx(table[name]["hit_rate"], abs=1e-6)
+        assert csv_rows[name]["success_rate"] == pytest.approx(table[name]["success_rate"], abs=1e-6)
+        assert md_rows[name]["hit_rate"] == pytest.approx(table[name]["hit_rate"], abs=5e-4)
+        for f in FAILURES:
+            assert csv_rows[name][f] == table[name]["failures"][f]
+
+
+def test_another_seed_draws_other_episodes(tmp_path):
+    a = evaluate(_small(tmp_path / "a", seed=0, episodes=4, envs_per_object=4))
+    b = evaluate(_small(tmp_path / "b", seed=1, episodes=4, envs_per_object=4))
+    human = [a["table"]["cube"]["human"]["jerk_rms"], b["table"]["cube"]["human"]["jerk_rms"]]
+    assert human[0] != human[1]
+
+
+def test_writers_round_trip_a_constructed_result():
+    table = {
+        "cube": {
+            "episodes": 8,
+            "hit_rate": 0.875,
+            "success_rate": 0.5,
+            "failures": dict.fromkeys(FAILURES, 1),
+        },
+        "average": {
+            "episodes": 8,
+            "hit_rate": 0.875,
+            "success_rate": 0.5,
+            "failures": dict.fromkeys(FAILURES, 1),
+        },
+    }
+    result = {"table": table}
+    md = read_markdown(markdown(result))
+    assert md == {
+        "cube": {"hit_rate": 0.875, "success_rate": 0.5},
+        "average": {"hit_rate": 0.875, "success_rate": 0.5},
+    }
+    rows = read_csv(to_csv(result))
+    assert rows["cube"]["episodes"] == 8 and rows["cube"]["object_fell"] == 1
+    assert np.isnan(rows["cube"]["jerk_rms"])  # not measured: an empty cell
+
+
+def test_objects_from_a_user_object_file(tmp_path):
+    path = tmp_path / "mine.yaml"
+    save_object_file([ObjectSpec(name="my_box", shape="box", size=(0.05, 0.045, 0.04), mass=0.12)], path)
+    result = evaluate(_small(tmp_path / "out", objects=str(path), episodes=1, envs_per_object=1))
+    assert list(result["table"]) == ["my_box", "average"]
+    assert result["objects"] == str(path)
+
+
+def test_scripted_baseline_measured_beside(tmp_path):
+    result = evaluate(_small(tmp_path, objects="cube", episodes=1, envs_per_object=1, scripted_baseline=True))
+    scripted = result["scripted"]["cube"]["human"]
+    policy = result["table"]["cube"]["human"]
+    assert set(scripted) == set(policy) == {"jerk_rms", "apex", "curvature", "kl_human"}
+    assert scripted["jerk_rms"] != policy["jerk_rms"]
+    assert "scripted" in (tmp_path / "eval.md").read_text()
+
+
+def test_video_writes_readable_mp4s(tmp_path):
+    result = evaluate(
+        _small(tmp_path, episodes=1, envs_per_object=1, video=True, video_envs=2, video_height=96)
+    )
+    assert len(result["videos"]) == 2
+    for path in result["videos"]:
+        frames = np.asarray(iio.imread(path))
+        assert frames.ndim == 4 and frames.shape[-1] == 3
+        assert frames.shape[1] == 96  # the frame height asked for
+    filmed = [len(f) for f in result["frames"].values()]
+    assert filmed and min(filmed) >= 2  # one two-view frame per control step of the first episode
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"episodes": 0}, "EvalConfig.episodes must be >= 1"),
+        ({"envs_per_object": 0}, "EvalConfig.envs_per_object must be >= 1"),
+        ({"video_height": 8}, "EvalConfig.video_height must be >= 32"),
+    ],
+)
+def test_bad_config_names_the_field(kw, match):
+    with pytest.raises(ValueError, match=match):
+        EvalConfig(**kw)
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint file"):
+        evaluate(_small(tmp_path, checkpoint=tmp_path / "nope"))

@@ -1,0 +1,86 @@
+"""DAgger distillation: labels from the privileged teacher, aggregation, resume, a loadable student."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dydex.envs.handover import AGENTS
+from dydex.eval.evaluate import load_agents, run_config
+from dydex.rl.distill import DistillConfig, Distiller, distill
+
+TEACHER = Path(__file__).parents[2] / "checkpoints" / "mappo_cpu_geometric"
+
+
+def _cfg(out: Path, rounds: int) -> DistillConfig:
+    # The "none" source (f = 0) stands in for the rendered one: same code path, no rendering.
+    return DistillConfig(
+        teacher=TEACHER,
+        out=out,
+        feature_source="none",
+        objects="cube,sphere",
+        num_envs=4,
+        rounds=rounds,
+        steps_per_round=10,
+        epochs=2,
+        minibatch_size=16,
+    )
+
+
+def test_labels_are_the_teachers_clipped_actions_on_privileged_observations(tmp_path):
+    d = Distiller(_cfg(tmp_path, 1))
+    env = d.env
+    privileged = env.privileged_observations()
+    d.collect(beta=1.0)
+    first = {a: d.data[f"{a}_label"][0] for a in AGENTS}
+    for a in AGENTS:
+        with torch.no_grad():
+            expected = d.teacher[a].actor(torch.as_tensor(privileged[a], dtype=torch.float32)).clamp(-1, 1)
+        np.testing.assert_allclose(first[a], expected.numpy(), rtol=1e-6)
+        assert len(d.data[f"{a}_obs"]) == 10  # one entry per control step
+        assert np.abs(np.concatenate(d.data[f"{a}_label"])).max() <= 1.0
+
+
+def test_fitting_lowers_the_imitation_error(tmp_path):
+    d = Distiller(_cfg(tmp_path, 1))
+    d.collect(beta=1.0)
+    obs = torch.as_tensor(np.concatenate(d.data["catcher_obs"]))
+    label = torch.as_tensor(np.concatenate(d.data["catcher_label"]))
+    actor = d.student["catcher"].actor
+    d.round = 1  # keep the normaliser: compare the same network before and after
+    with torch.no_grad():
+        before = torch.mean((actor(obs) - label) ** 2).item()
+    d.cfg.epochs = 30
+    losses = d.fit()
+    assert losses["catcher_mse_final"] < before
+
+
+def test_run_writes_a_loadable_student_and_resumes(tmp_path):
+    out = tmp_path / "student"
+    distill(_cfg(out, 2))
+    rows = list(csv.DictReader((out / "progress.csv").open()))
+    assert [int(r["round"]) for r in rows] == [1, 2]
+    assert [float(r["beta"]) for r in rows] == [1.0, 0.5]
+    assert [int(r["samples"]) for r in rows] == [40, 80]  # 4 envs x 10 steps per round, aggregated
+    config = run_config(out)
+    assert config["env"]["feature_source"] == "none" and config["distill"]["rounds"] == 2
+    # Continue to round 3: the dataset is kept, the log appended.
+    distill(_cfg(out, 3))
+    rows = list(csv.DictReader((out / "progress.csv").open()))
+    assert [int(r["round"]) for r in rows] == [1, 2, 3]
+    assert int(rows[-1]["samples"]) == 120
+    # The student is a training checkpoint that the evaluator loads.
+    d = Distiller(_cfg(tmp_path / "probe", 1))
+    agents, algo = load_agents(out, d.env)
+    assert algo == "mappo" and set(agents) == set(AGENTS)
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="DistillConfig.rounds must be >= 1"):
+        DistillConfig(rounds=0)
+    with pytest.raises(ValueError, match=r"DistillConfig.beta_decay must be in \[0, 1\]"):
+        DistillConfig(beta_decay=2.0)
