@@ -133,3 +133,18 @@ def test_bad_config_names_the_field(kw, match):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint file"):
         evaluate(_small(tmp_path, checkpoint=tmp_path / "nope"))
+
+
+def test_evaluation_never_uses_the_training_curriculum(tmp_path):
+    import shutil
+
+    from dydex.eval.evaluate import make_eval_env
+
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(CHECKPOINT / "checkpoint.pt", run / "checkpoint.pt")
+    config = json.loads((CHECKPOINT / "config.json").read_text())
+    config["env"]["catch_start_prob"] = 0.5
+    (run / "config.json").write_text(json.dumps(config))
+    env, _ = make_eval_env(_small(tmp_path, checkpoint=run))
+    assert env.cfg.catch_start_prob == 0.0 and not env.catch_start.any()

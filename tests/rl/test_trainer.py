@@ -1,6 +1,7 @@
 """The trainer: learning progress, exact resume, data-parallel replicas."""
 
 import csv
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -55,6 +56,44 @@ def test_resume_reproduces_the_next_iteration_exactly(tmp_path):
     rows = list(csv.DictReader((tmp_path / "killed" / "progress.csv").open()))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
     assert (tmp_path / "killed" / "config.json").exists()
+
+
+def test_warm_start_of_chosen_agents_only(tmp_path):
+    source = Trainer(tiny(tmp_path, iterations=2, run_name="source", seed=1))
+    source.train()
+    ckpt = tmp_path / "source" / "checkpoint.pt"
+    fresh = Trainer(tiny(tmp_path, iterations=0, run_name="fresh", seed=2))
+    warm = Trainer(
+        tiny(tmp_path, iterations=0, run_name="warm", seed=2, init_from=ckpt, init_agents=("thrower",))
+    )
+    for k, v in source.agents["thrower"].state_dict().items():
+        assert torch.equal(warm.agents["thrower"].state_dict()[k], v), k
+    for k, v in fresh.agents["catcher"].state_dict().items():
+        assert torch.equal(warm.agents["catcher"].state_dict()[k], v), k  # as initialised, not loaded
+    try:
+        Trainer(tiny(tmp_path, iterations=0, run_name="bad", init_from=ckpt, init_agents=("pitcher",)))
+    except ValueError as e:
+        assert "TrainConfig.init_agents must be among" in str(e)
+    else:
+        raise AssertionError("an unknown agent name was accepted")
+
+
+def test_curriculum_episodes_are_left_out_of_the_rates(tmp_path):
+    # 6-step episodes, all starting with the object in the catcher's palm: none is a handover.
+    env = EnvConfig(
+        num_envs=8,
+        objects="cube",
+        num_threads=1,
+        catch_start_prob=1.0,
+        episode_length_s=0.1,
+        randomization=RandomizationConfig(enabled=False),
+    )
+    _, stats = Trainer(tiny(tmp_path, iterations=1, run_name="curriculum", env=env)).collect()
+    assert stats["episodes"]["count"] == 0
+    _, stats = Trainer(
+        tiny(tmp_path, iterations=1, run_name="plain", env=dataclasses.replace(env, catch_start_prob=0.0))
+    ).collect()
+    assert stats["episodes"]["count"] >= 8  # 16 steps of 6-step episodes: every env finished one
 
 
 def test_short_training_improves_the_return(tmp_path):

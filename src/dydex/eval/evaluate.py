@@ -306,6 +306,7 @@ def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, int]:
         num_envs=per_object * len(names),
         objects=cfg.objects,
         feature_source=cfg.feature_source or base.feature_source,
+        catch_start_prob=0.0,  # a training curriculum: every evaluated episode is a handover
         randomization=dataclasses.replace(
             RandomizationConfig(**_randomization(run_env)), enabled=cfg.randomization
         ),

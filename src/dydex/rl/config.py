@@ -118,6 +118,8 @@ class TrainConfig:
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose networks and normalisers start this run (a warm start:
     fresh env, optimiser and counters)."""
+    init_agents: tuple[str, ...] = ()
+    """Which agents `init_from` warm-starts (empty: all); the others start fresh."""
     device: str = "cpu"
     """torch device."""
     torch_threads: int = 0

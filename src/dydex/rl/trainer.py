@@ -76,8 +76,14 @@ class Trainer:
             if set(saved) != set(self.agents):
                 have, want = sorted(saved), sorted(self.agents)
                 raise ValueError(f"TrainConfig.init_from holds agents {have}, this run trains {want}")
+            unknown = set(cfg.init_agents) - set(self.agents)
+            if unknown:
+                raise ValueError(
+                    f"TrainConfig.init_agents must be among {sorted(self.agents)}, got {sorted(unknown)}"
+                )
             for name, agent in self.agents.items():
-                agent.load_state_dict(saved[name])
+                if not cfg.init_agents or name in cfg.init_agents:
+                    agent.load_state_dict(saved[name])
         dist.broadcast_parameters(self.agents.values())
         self.generator = torch.Generator().manual_seed(cfg.seed + 7919 * self.rank)
         self.human = None
