@@ -18,7 +18,7 @@ export MUJOCO_GL ?= egl
 setup: .venv/.installed
 
 demo: setup
-	.venv/bin/dydex view --object cube --out out/view_cube.png
+	.venv/bin/dydex demo
 
 test: setup
 	.venv/bin/ruff check src tests benchmarks
