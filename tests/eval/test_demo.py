@@ -1,0 +1,29 @@
+"""`dydex demo` smoke run on the committed RGB policy: table, MP4s, frame strip."""
+
+from __future__ import annotations
+
+import json
+
+import imageio.v2 as imageio
+import pytest
+
+from dydex.eval.demo import DemoConfig, demo
+
+
+def test_demo_smoke_run(tmp_path):
+    text = demo(DemoConfig(objects="cube,capsule", episodes=1, out=tmp_path))
+    assert "| Hit rate |" in text and "| Success rate |" in text
+    result = json.loads((tmp_path / "eval.json").read_text())
+    assert result["feature_source"] == "rgb"  # the committed policy sees rendered frames
+    assert set(result["table"]) == {"cube", "capsule", "average"}
+    assert all(result["table"][k]["episodes"] == 1 for k in ("cube", "capsule"))
+    assert len(result["videos"]) == 2
+    for path in result["videos"]:
+        assert (tmp_path / "videos").exists() and imageio.get_reader(path).count_frames() >= 2
+    strip = imageio.imread(tmp_path / "strip.png")
+    assert strip.shape[0] > strip.shape[1] / 10 and strip.shape[2] == 3
+
+
+def test_demo_needs_at_least_one_episode():
+    with pytest.raises(ValueError, match="DemoConfig.episodes must be >= 1"):
+        DemoConfig(episodes=0)
