@@ -108,7 +108,7 @@ def test_video_writes_readable_mp4s(tmp_path):
     result = evaluate(
         _small(tmp_path, episodes=1, envs_per_object=1, video=True, video_envs=2, video_height=96)
     )
-    assert len(result["videos"]) == 2
+    assert [Path(v).name for v in result["videos"]] == ["cube_env0.mp4", "sphere_env1.mp4"]  # one per object
     for path in result["videos"]:
         frames = np.asarray(iio.imread(path))
         assert frames.ndim == 4 and frames.shape[-1] == 3

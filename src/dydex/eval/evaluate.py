@@ -332,9 +332,9 @@ def evaluate(cfg: EvalConfig) -> dict:
         human = load_human_policy(cfg.human_policy)
     film = None
     if cfg.video:
-        per_object = env.num_envs // len(names)
+        # Env i throws object i mod (number of objects): env k is the first of object k.
         picks = np.linspace(0, len(names) - 1, min(cfg.video_envs, len(names))).round().astype(int)
-        film = [int(k) * per_object for k in dict.fromkeys(picks.tolist())]
+        film = [int(k) for k in dict.fromkeys(picks.tolist())]
         film += [i for i in range(env.num_envs) if i not in film][: cfg.video_envs - len(film)]
     policy = rollout(
         env, PolicyPair(file, env), per_env, cfg.seed, human, film, cfg.video_height, cfg.progress
