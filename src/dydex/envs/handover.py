@@ -166,6 +166,8 @@ class HandoverEnv:
         self.action_bias = {a: np.zeros((n, ACTION_DIM)) for a in AGENTS}
         self.background_noise = np.zeros(n, dtype=bool)
         self.catch_start = np.zeros(n, dtype=bool)
+        # Filtered arm commands (normalised), per agent; see EnvConfig.action_filter.
+        self.arm_command = {a: np.zeros((n, len(self._idx[a].arm))) for a in AGENTS}
         self._palm_grasp = [self._palm_grasp_pose(g) for g in self._groups]
         self.unstable_count = 0
         self._obs: dict[str, np.ndarray] | None = None
@@ -432,6 +434,7 @@ class HandoverEnv:
             "arrays": arrays,
             "obs_bias": {a: v.copy() for a, v in self.obs_bias.items()},
             "action_bias": {a: v.copy() for a, v in self.action_bias.items()},
+            "arm_command": {a: v.copy() for a, v in self.arm_command.items()},
             "obs": None if self._obs is None else {a: v.copy() for a, v in self._obs.items()},
             "rng": self.rng.bit_generator.state,
             "unstable_count": self.unstable_count,
@@ -455,6 +458,8 @@ class HandoverEnv:
         for a in AGENTS:
             self.obs_bias[a][...] = state["obs_bias"][a]
             self.action_bias[a][...] = state["action_bias"][a]
+            if "arm_command" in state:
+                self.arm_command[a][...] = state["arm_command"][a]
         self._obs = None if state["obs"] is None else {a: v.copy() for a, v in state["obs"].items()}
         self.rng.bit_generator.state = state["rng"]
         self.unstable_count = state["unstable_count"]
@@ -484,6 +489,11 @@ class HandoverEnv:
                 a = a + self.rng.normal(0.0, noise.action_noise_std, a.shape)
             a = np.clip(a + self.action_bias[agent], -1.0, 1.0)
             idx = self._idx[agent]
+            w = self.cfg.action_filter
+            if w < 1.0:
+                self.arm_command[agent] = w * a[:, idx.arm] + (1.0 - w) * self.arm_command[agent]
+                a = a.copy()
+                a[:, idx.arm] = self.arm_command[agent]
             lo, hi = idx.ctrl_lo, idx.ctrl_hi
             value = np.empty_like(a)
             value[:, idx.arm] = a[:, idx.arm] * hi[idx.arm]
@@ -576,6 +586,8 @@ class HandoverEnv:
         # Drawn here, applied by the RGB renderer: background pixel noise for this episode.
         self.background_noise[env_ids] = (rng.random(n) < noise.background_prob) if noise.enabled else False
         self.episode_length[env_ids] = 0
+        for a in AGENTS:
+            self.arm_command[a][env_ids] = 0.0
         self.hit[env_ids] = False
         self.history[env_ids] = self.feature_source(self, env_ids)[:, None, :]
         if self.geometric_history is not None:
