@@ -283,3 +283,28 @@ def test_catch_start_puts_the_object_at_rest_in_the_catchers_palm():
     assert (np.linalg.norm(off.object_pos - off.palm_pos("thrower"), axis=1) < 0.08).all()
     with pytest.raises(ValueError, match=r"EnvConfig.catch_start_prob must be in \[0, 1\]"):
         EnvConfig(catch_start_prob=1.5)
+
+
+def test_action_filter_low_passes_the_arm_targets_only():
+    env = make(num_envs=2, randomization=NO_DR, action_filter=0.5)
+    env.reset(seed=0)
+    idx = env._idx["catcher"]
+    hi = idx.ctrl_hi[idx.arm]
+    action = {a: np.zeros((2, 13)) for a in AGENTS}
+    action["catcher"][:, :7] = 0.8
+    action["catcher"][:, 7:] = 0.4
+    expected_hand = idx.ctrl_lo[idx.hand] + 1.4 * 0.5 * (idx.ctrl_hi[idx.hand] - idx.ctrl_lo[idx.hand])
+    for cmd in (0.4, 0.6):  # 0.5 * 0.8, then 0.5 * 0.8 + 0.5 * 0.4
+        ctrl = env._actions_to_ctrl(action)
+        np.testing.assert_allclose(ctrl[:, idx.actuators[idx.arm]], np.tile(cmd * hi, (2, 1)))
+        np.testing.assert_allclose(ctrl[:, idx.actuators[idx.hand]], np.tile(expected_hand, (2, 1)))
+    env._reset_idx(np.array([1]))
+    np.testing.assert_allclose(env.arm_command["catcher"][1], 0.0)
+    np.testing.assert_allclose(env.arm_command["catcher"][0], 0.6)
+    plain = make(num_envs=2, randomization=NO_DR)
+    plain.reset(seed=0)
+    for _ in range(2):
+        ctrl = plain._actions_to_ctrl(action)
+        np.testing.assert_allclose(ctrl[:, idx.actuators[idx.arm]], np.tile(0.8 * hi, (2, 1)))
+    with pytest.raises(ValueError, match=r"EnvConfig.action_filter must be in \(0, 1\]"):
+        EnvConfig(action_filter=0.0)
