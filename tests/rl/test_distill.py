@@ -84,3 +84,19 @@ def test_bad_config_names_the_field():
         DistillConfig(rounds=0)
     with pytest.raises(ValueError, match=r"DistillConfig.beta_decay must be in \[0, 1\]"):
         DistillConfig(beta_decay=2.0)
+
+
+def test_student_env_is_the_teachers_with_the_students_features(tmp_path):
+    import json
+    import shutil
+
+    teacher = tmp_path / "teacher"
+    teacher.mkdir()
+    shutil.copy(TEACHER / "checkpoint.pt", teacher / "checkpoint.pt")
+    config = json.loads((TEACHER / "config.json").read_text())
+    config["env"] |= {"action_filter": 0.3, "catch_start_prob": 0.5, "target_low": [0.4, 0.15, 1.22]}
+    (teacher / "config.json").write_text(json.dumps(config))
+    cfg = _cfg(tmp_path / "student", 1)
+    env = Distiller(DistillConfig(**{**cfg.__dict__, "teacher": teacher})).env.cfg
+    assert (env.action_filter, env.catch_start_prob, env.target_low) == (0.3, 0.0, (0.4, 0.15, 1.22))
+    assert (env.feature_source, env.num_envs, env.objects) == ("none", 4, "cube,sphere")

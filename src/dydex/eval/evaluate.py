@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from dydex.envs.adapters import joint_observation, split_action
-from dydex.envs.config import EnvConfig, RandomizationConfig
+from dydex.envs.config import EnvConfig, RandomizationConfig, RewardConfig
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
 from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures
 from dydex.rl.config import MAPPOConfig
@@ -289,29 +289,36 @@ def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, int]:
     """The evaluation env (the run's env settings, `cfg`'s objects) and the episodes per env."""
     from dydex.assets.objects import resolve_objects
 
-    run_env = run_config(cfg.checkpoint)["env"]
     names = resolve_objects(cfg.objects)
     per_object = min(cfg.envs_per_object, cfg.episodes)
     per_env = -(-cfg.episodes // per_object)
+    overrides = {"feature_source": cfg.feature_source} if cfg.feature_source else {}
+    env_cfg = run_env_config(
+        cfg.checkpoint,
+        num_envs=per_object * len(names),
+        objects=cfg.objects,
+        randomization=cfg.randomization,
+        **overrides,
+    )
+    return HandoverEnv(env_cfg, seed=cfg.seed), per_env
+
+
+def run_env_config(checkpoint: Path, randomization: bool = True, **changes) -> EnvConfig:
+    """The env config a run trained with (its feature source, action filter, target box, reward,
+    randomisation ranges), with `changes` applied, randomisation on or off, and the training
+    curriculum off (`catch_start_prob` 0: every episode is a handover)."""
+    run_env = run_config(checkpoint)["env"]
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    kept = {
-        k: v for k, v in run_env.items() if k in fields and k not in ("randomization", "reward", "objects")
-    }
+    kept = {k: v for k, v in run_env.items() if k in fields and k not in ("randomization", "reward")}
     for k in ("target_low", "target_high"):
         if k in kept:
             kept[k] = tuple(kept[k])
-    base = EnvConfig(**kept)
-    env_cfg = dataclasses.replace(
-        base,
-        num_envs=per_object * len(names),
-        objects=cfg.objects,
-        feature_source=cfg.feature_source or base.feature_source,
-        catch_start_prob=0.0,  # a training curriculum: every evaluated episode is a handover
-        randomization=dataclasses.replace(
-            RandomizationConfig(**_randomization(run_env)), enabled=cfg.randomization
-        ),
+    reward_fields = {f.name for f in dataclasses.fields(RewardConfig)}
+    reward = RewardConfig(**{k: v for k, v in run_env.get("reward", {}).items() if k in reward_fields})
+    rand = dataclasses.replace(RandomizationConfig(**_randomization(run_env)), enabled=randomization)
+    return dataclasses.replace(
+        EnvConfig(**kept), reward=reward, randomization=rand, catch_start_prob=0.0, **changes
     )
-    return HandoverEnv(env_cfg, seed=cfg.seed), per_env
 
 
 def _randomization(run_env: dict) -> dict:

@@ -87,8 +87,7 @@ class Distiller:
     """State of one DAgger run (see the module doc)."""
 
     def __init__(self, cfg: DistillConfig) -> None:
-        from dydex.envs.config import EnvConfig, RandomizationConfig
-        from dydex.eval.evaluate import checkpoint_file, load_agents, run_config
+        from dydex.eval.evaluate import checkpoint_file, load_agents, run_config, run_env_config
 
         self.cfg = cfg
         if cfg.torch_threads:
@@ -97,11 +96,13 @@ class Distiller:
         self.teacher_config = run_config(teacher_file)
         if self.teacher_config["algo"]["algo"] != "mappo":
             raise ValueError("DistillConfig.teacher must be a mappo run (two agents)")
-        env_cfg = EnvConfig(
+        # The teacher's env (action filter, target box, randomisation ranges) with the student's f.
+        env_cfg = run_env_config(
+            teacher_file,
+            randomization=cfg.randomization,
             num_envs=cfg.num_envs,
             objects=cfg.objects,
             feature_source=cfg.feature_source,
-            randomization=RandomizationConfig(enabled=cfg.randomization),
         )
         self.env = HandoverEnv(env_cfg, seed=cfg.seed)
         self.teacher, _ = load_agents(teacher_file, self.env)
