@@ -18,7 +18,7 @@ into `OUT/VARIANT__sSEED`, then is evaluated with `dydex eval` on the training a
 objects (`--eval-episodes` per object). Runs are resumable: a run directory that holds a
 checkpoint continues (a finished one is only re-evaluated when its eval file is missing). Written:
 `OUT/ablation.md|csv|json` (the paper's table layout, mean over seeds), `OUT/curves.png` (success
-vs samples per variant) and `OUT/lambda_sweep.png` (success vs lambda_reg).
+and hit rate vs samples per variant) and `OUT/lambda_sweep.png` (success vs lambda_reg).
 """
 
 from __future__ import annotations
@@ -199,9 +199,7 @@ def ablate(cfg: AblateConfig) -> str:
     from dydex.eval.plots import plot_lambda_sweep, plot_learning_curves
 
     runs = [out / f"{name}__s{cfg.seeds[0]}" for name in variant_names(cfg)]
-    plot_learning_curves(
-        runs, out / "curves.png", labels=variant_names(cfg), metrics=("charts/success_rate",)
-    )
+    plot_learning_curves(runs, out / "curves.png", labels=variant_names(cfg))  # success and hit rate
     sweep = {lambda_of(cfg, n): table[n] for n in table if lambda_of(cfg, n) is not None}
     if len(sweep) >= 2:
         plot_lambda_sweep(sweep, out / "lambda_sweep.png")
