@@ -286,7 +286,7 @@ def test_catch_start_puts_the_object_at_rest_in_the_catchers_palm():
 
 
 def test_action_filter_low_passes_the_arm_targets_only():
-    env = make(num_envs=2, randomization=NO_DR, action_filter=0.5)
+    env = make(num_envs=2, randomization=NO_DR, action_filter=(1.0, 0.5))
     env.reset(seed=0)
     idx = env._idx["catcher"]
     hi = idx.ctrl_hi[idx.arm]
@@ -301,10 +301,18 @@ def test_action_filter_low_passes_the_arm_targets_only():
     env._reset_idx(np.array([1]))
     np.testing.assert_allclose(env.arm_command["catcher"][1], 0.0)
     np.testing.assert_allclose(env.arm_command["catcher"][0], 0.6)
+    thrower = env._idx["thrower"]
+    action["thrower"][:, :7] = -0.5  # the thrower's weight is 1: its targets pass unfiltered
+    ctrl = env._actions_to_ctrl(action)
+    np.testing.assert_allclose(
+        ctrl[:, thrower.actuators[thrower.arm]], np.tile(-0.5 * thrower.ctrl_hi[thrower.arm], (2, 1))
+    )
     plain = make(num_envs=2, randomization=NO_DR)
     plain.reset(seed=0)
     for _ in range(2):
         ctrl = plain._actions_to_ctrl(action)
         np.testing.assert_allclose(ctrl[:, idx.actuators[idx.arm]], np.tile(0.8 * hi, (2, 1)))
-    with pytest.raises(ValueError, match=r"EnvConfig.action_filter must be in \(0, 1\]"):
-        EnvConfig(action_filter=0.0)
+    with pytest.raises(
+        ValueError, match=r"EnvConfig.action_filter must be two weights \(thrower, catcher\) in \(0, 1\]"
+    ):
+        EnvConfig(action_filter=(1.0, 0.0))

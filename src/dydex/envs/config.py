@@ -117,11 +117,12 @@ class EnvConfig:
     joint_noise: float = 0.02
     """Half-width (radians) of the uniform noise on the catcher's arm joints at reset (the thrower's
     gets a tenth of it, so that its grasp stays intact)."""
-    action_filter: float = 1.0
-    """Weight of the new arm joint-velocity target in a first-order low-pass filter of the arm
-    commands, cmd_t = w a_t + (1 - w) cmd_{t-1} (1: no filter, the paper's Eq. 1 as it stands). With
-    velocity servos, white exploration noise on the targets shakes the arm (sigma 0.05 at 60 Hz is
-    +-0.4 rad/s per step at the shoulder): a held object falls out. Hand targets are not filtered."""
+    action_filter: tuple[float, float] = (1.0, 1.0)
+    """Per agent (thrower, catcher): the weight of the new arm joint-velocity target in a
+    first-order low-pass filter of that agent's arm commands, cmd_t = w a_t + (1 - w) cmd_{t-1}
+    (1: no filter, the paper's Eq. 1 as it stands). With velocity servos, white exploration noise
+    on the targets shakes the arm (sigma 0.05 at 60 Hz is +-0.4 rad/s per step at the shoulder) and
+    a held object falls out. Hand targets are not filtered."""
     catch_start_prob: float = 0.0
     """Training curriculum (not the paper's task): the share of episodes that start with the object
     resting in the catcher's palm instead of the thrower's (the grasp keyframe mirrored), so that
@@ -141,8 +142,11 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if self.num_envs < 1:
             raise ValueError(f"EnvConfig.num_envs must be >= 1, got {self.num_envs}")
-        if not 0.0 < self.action_filter <= 1.0:
-            raise ValueError(f"EnvConfig.action_filter must be in (0, 1], got {self.action_filter}")
+        if len(self.action_filter) != 2 or not all(0.0 < w <= 1.0 for w in self.action_filter):
+            raise ValueError(
+                "EnvConfig.action_filter must be two weights (thrower, catcher) in (0, 1], "
+                f"got {self.action_filter}"
+            )
         if not 0.0 <= self.catch_start_prob <= 1.0:
             raise ValueError(f"EnvConfig.catch_start_prob must be in [0, 1], got {self.catch_start_prob}")
         if self.num_threads < 0:

@@ -489,7 +489,7 @@ class HandoverEnv:
                 a = a + self.rng.normal(0.0, noise.action_noise_std, a.shape)
             a = np.clip(a + self.action_bias[agent], -1.0, 1.0)
             idx = self._idx[agent]
-            w = self.cfg.action_filter
+            w = self.cfg.action_filter[AGENTS.index(agent)]
             if w < 1.0:
                 self.arm_command[agent] = w * a[:, idx.arm] + (1.0 - w) * self.arm_command[agent]
                 a = a.copy()

@@ -310,8 +310,8 @@ def run_env_config(checkpoint: Path, randomization: bool = True, **changes) -> E
     run_env = run_config(checkpoint)["env"]
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
     kept = {k: v for k, v in run_env.items() if k in fields and k not in ("randomization", "reward")}
-    for k in ("target_low", "target_high"):
-        if k in kept:
+    for k in ("target_low", "target_high", "action_filter"):
+        if isinstance(kept.get(k), list):
             kept[k] = tuple(kept[k])
     reward_fields = {f.name for f in dataclasses.fields(RewardConfig)}
     reward = RewardConfig(**{k: v for k, v in run_env.get("reward", {}).items() if k in reward_fields})
