@@ -94,9 +94,9 @@ def test_student_env_is_the_teachers_with_the_students_features(tmp_path):
     teacher.mkdir()
     shutil.copy(TEACHER / "checkpoint.pt", teacher / "checkpoint.pt")
     config = json.loads((TEACHER / "config.json").read_text())
-    config["env"] |= {"action_filter": 0.3, "catch_start_prob": 0.5, "target_low": [0.4, 0.15, 1.22]}
+    config["env"] |= {"action_filter": [1.0, 0.3], "catch_start_prob": 0.5, "target_low": [0.4, 0.15, 1.22]}
     (teacher / "config.json").write_text(json.dumps(config))
     cfg = _cfg(tmp_path / "student", 1)
     env = Distiller(DistillConfig(**{**cfg.__dict__, "teacher": teacher})).env.cfg
-    assert (env.action_filter, env.catch_start_prob, env.target_low) == (0.3, 0.0, (0.4, 0.15, 1.22))
+    assert (env.action_filter, env.catch_start_prob, env.target_low) == ((1.0, 0.3), 0.0, (0.4, 0.15, 1.22))
     assert (env.feature_source, env.num_envs, env.objects) == ("none", 4, "cube,sphere")

@@ -313,6 +313,8 @@ def run_env_config(checkpoint: Path, randomization: bool = True, **changes) -> E
     for k in ("target_low", "target_high", "action_filter"):
         if isinstance(kept.get(k), list):
             kept[k] = tuple(kept[k])
+    if isinstance(kept.get("action_filter"), (int, float)):  # one weight for both agents
+        kept["action_filter"] = (float(kept["action_filter"]),) * 2
     reward_fields = {f.name for f in dataclasses.fields(RewardConfig)}
     reward = RewardConfig(**{k: v for k, v in run_env.get("reward", {}).items() if k in reward_fields})
     rand = dataclasses.replace(RandomizationConfig(**_randomization(run_env)), enabled=randomization)
