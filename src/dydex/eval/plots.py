@@ -84,8 +84,8 @@ def plot_learning_curves(
         for key, style in zip(metrics, ("-", ":", "--"), strict=False):
             y = smooth(log[key], window)
             name = f"{label} {key.split('/')[-1].replace('_rate', '')}"
-            axes[0].plot(log["charts/samples"] / 1e6, y, style, label=name)
-            axes[1].plot(log["charts/wall_clock_s"] / 3600, y, style, label=name)
+            axes[0].plot(log["charts/samples"] / 1e6, y, style, color=f"C{i % 10}", label=name)
+            axes[1].plot(log["charts/wall_clock_s"] / 3600, y, style, color=f"C{i % 10}", label=name)
     axes[0].set_xlabel("samples (millions)")
     axes[1].set_xlabel("wall-clock (hours)")
     for ax in axes:
@@ -129,7 +129,7 @@ def plot_lambda_sweep(sweep: dict[float, dict[str, float]], out: Path) -> Path:
     return out
 
 
-def plot_object_paths(outcomes: list, out: Path, title: str = "") -> Path:
+def plot_object_paths(outcomes: list, out: Path, title: str = "", objects: list[str] | None = None) -> Path:
     """Object paths per object, side view (x forward, z up) and top view (y left, x forward).
 
     Each `Outcome` needs `path` and `target` (`rollout(..., keep_paths=True)`). The whole episode
@@ -141,8 +141,8 @@ def plot_object_paths(outcomes: list, out: Path, title: str = "") -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(dict.fromkeys(o.object for o in outcomes))
-    fig, axes = plt.subplots(2, len(names), figsize=(2.6 * len(names), 5.2), squeeze=False)
+    names = objects or list(dict.fromkeys(o.object for o in outcomes))
+    fig, axes = plt.subplots(2, len(names), figsize=(2.2 * len(names), 4.8), squeeze=False)
     for k, name in enumerate(names):
         side, top = axes[0, k], axes[1, k]
         for o in (o for o in outcomes if o.object == name):
@@ -278,7 +278,10 @@ def trajectories(cfg: TrajectoriesConfig) -> Path:
         )
     finally:
         env.close()
-    return plot_object_paths(result.outcomes, cfg.out, title=f"{cfg.checkpoint} (seed {cfg.seed})")
+    names = [o.name for o in env.objects]
+    return plot_object_paths(
+        result.outcomes, cfg.out, title=f"{cfg.checkpoint} (seed {cfg.seed})", objects=names
+    )
 
 
 def frame_strip(cfg: StripConfig) -> Path:
