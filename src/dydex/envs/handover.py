@@ -11,10 +11,15 @@ Action (Eq. 1), 13 per agent in [-1, 1] (values outside are clipped, as the spac
     arm  (7): qdot_d = a * vmax_j, vmax_j the actuator's velocity limit (8 / 10 / 12 rad/s for
               shoulder / elbow / wrist)
     hand (6): q_d = lo_j + (a + 1) / 2 * (hi_j - lo_j), the joint's range
+    optionally, the arm targets pass through a first-order low-pass (EnvConfig.action_filter).
 Observation (Eq. 2-3): thrower {q_throw (13), p_target (3), f_t (8)} = 24;
     catcher {q_catch (13), p_target (3), f_t ... f_{t-5} (48)} = 64. q: the 7 arm and 6 actuated
     hand joint angles (radians); p_target: world frame (metres).
 State (Eq. 4): both observations, qdot_throw (13), qdot_catch (13), p_obj (3), v_obj (3) = 120.
+
+`info` of a step: reward_terms, failures (counts) and failure_masks, unstable(_mask), done, hit,
+success, contact ({"catcher", "thrower"}: hand-object contact after the step), catch_start (the
+curriculum's flag), episode_length, and on any done final_obs and final_state.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """`dydex demo`: a few dozen handovers with the committed RGB policy, on training and unseen objects.
 
-    dydex demo                      # 2 episodes of each of the 18 objects, ~2 minutes on 2 cores
+    dydex demo                      # 2 episodes of each of the 18 objects, ~30 s on 2 cores
     dydex demo --episodes 5 --objects train
 
 Prints the per-object hit and success table, and writes to `--out`: the table (eval.md, eval.csv,

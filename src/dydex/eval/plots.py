@@ -8,7 +8,6 @@ dydex plot strip --checkpoint checkpoints/mappo_rgb --object cube --out docs/img
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from dataclasses import dataclass, field
@@ -302,18 +301,3 @@ def frame_strip(cfg: StripConfig) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     imageio.imwrite(out, strip(result.frames[0], cfg.frames))
     return out
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description="Plot learning curves of dydex runs.")
-    parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path, default=Path("docs/img/learning_curve.png"))
-    parser.add_argument("--labels", nargs="*", default=None)
-    parser.add_argument("--window", type=int, default=20)
-    parser.add_argument("--chain", action="store_true", help="the runs are consecutive warm-started stages")
-    args = parser.parse_args()
-    print(plot_learning_curves(args.runs, args.out, args.labels, args.window, args.chain))
-
-
-if __name__ == "__main__":
-    main()
