@@ -21,7 +21,8 @@ def test_demo_smoke_run(tmp_path):
     for path in result["videos"]:
         assert (tmp_path / "videos").exists() and imageio.get_reader(path).count_frames() >= 2
     strip = imageio.imread(tmp_path / "strip.png")
-    assert strip.shape[0] > strip.shape[1] / 10 and strip.shape[2] == 3
+    # Six two-view columns of 320 px (4:3 external view over the 240 px head view), 4 px gaps.
+    assert strip.shape == (2 * 240 + 4, 6 * 320 + 5 * 4, 3)
 
 
 def test_demo_needs_at_least_one_episode():
