@@ -30,7 +30,7 @@ import torch
 from dydex.envs.adapters import joint_observation, split_action
 from dydex.envs.config import EnvConfig, RandomizationConfig, RewardConfig
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
-from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures
+from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures, throw_window
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec, gaussian_kl
 from dydex.rl.trainer import human_obs
@@ -178,7 +178,13 @@ def rollout(
     camera = TwoViewCamera(env, film, video_height) if film else None
     frames: dict[int, list[np.ndarray]] = {i: [] for i in film or []}
     filming = set(film or [])
-    buf = [_fresh() for _ in range(n)]
+    # Per-step records of the running episode of every env, indexed (step in episode, env): one
+    # vectorised write per step; an env's rows are read back only when its episode ends.
+    T, envs = env.max_episode_length, np.arange(n)
+    rec_q, rec_p = np.zeros((T, n, len(arm))), np.zeros((T + 1, n, 3))
+    rec_c, rec_t = np.zeros((T, n), dtype=bool), np.zeros((T, n), dtype=bool)
+    rec_kl = np.zeros((T, n))
+    target = env.target.copy()
     finished = np.zeros(n, dtype=int)
     outcomes: list[Outcome] = []
     bar = tqdm(total=n * per_env, desc=f"episodes ({pair.name})", disable=not progress, dynamic_ncols=True)
@@ -187,61 +193,44 @@ def rollout(
             if camera is not None:
                 for i in filming:
                     frames[i].append(camera.frame(i))
-            q = env._gather("qpos")[:, arm].copy()
-            p_obj = env.object_pos.copy()
+            k = env.episode_length.copy()  # this step's index in each env's episode
+            rec_q[k, envs] = env._gather("qpos")[:, arm]
+            rec_p[k, envs] = env.object_pos
             actions, thrower_dist = pair.act(env, obs)
-            kl = None
-            if human is not None and thrower_dist is not None:
+            measure_kl = human is not None and thrower_dist is not None
+            if measure_kl:
                 with torch.no_grad():
                     o_star = human_obs(torch.as_tensor(env.state(), dtype=torch.float32))
-                    kl = gaussian_kl(human.distribution(o_star), thrower_dist).numpy()
+                    rec_kl[k, envs] = gaussian_kl(human.distribution(o_star), thrower_dist).numpy()
             obs, _, _, _, info = env.step(actions)
-            contact = info["contact"]
-            done = info["done"]
-            final_p = info["final_state"][:, 114:117] if done.any() else None
-            for i in range(n):
-                if finished[i] >= per_env:
-                    continue
-                b = buf[i]
-                if not b["q"]:
-                    b["target"] = env.target[i].copy()
-                b["q"].append(q[i])
-                b["p"].append(p_obj[i])
-                b["c"].append(bool(contact["catcher"][i]))
-                b["t"].append(bool(contact["thrower"][i]))
-                if kl is not None:
-                    b["kl"].append(float(kl[i]))
-                if done[i]:
-                    b["p"].append(final_p[i].copy())
-                    failures = tuple(f for f in FAILURES if info["failure_masks"][f][i])
-                    outcome = episode_outcome(
-                        names[env.object_index[i]], b["c"], b["t"], env.max_episode_length, failures
-                    )
-                    if outcome.success != bool(info["success"][i]):
-                        raise RuntimeError("episode_outcome disagrees with the env's success flag")
-                    outcome.human = throw_figures(
-                        np.array(b["q"]), np.array(b["p"]), b["c"], b["t"], env.step_dt
-                    )
-                    if b["kl"]:
-                        window = len(b["kl"]) if not any(b["c"]) else max(b["c"].index(True), 1)
-                        outcome.human["kl_human"] = float(np.mean(b["kl"][:window]))
-                    if keep_paths:
-                        outcome.path = np.array(b["p"])
-                        outcome.target = b["target"]
-                    outcomes.append(outcome)
-                    finished[i] += 1
-                    buf[i] = _fresh()
-                    filming.discard(i)
-                    bar.update(1)
+            rec_c[k, envs] = info["contact"]["catcher"]
+            rec_t[k, envs] = info["contact"]["thrower"]
+            ended = np.flatnonzero(info["done"] & (finished < per_env))
+            for i in ended:
+                length = k[i] + 1
+                rec_p[length, i] = info["final_state"][i, 114:117]
+                c, t = rec_c[:length, i], rec_t[:length, i]
+                failures = tuple(f for f in FAILURES if info["failure_masks"][f][i])
+                outcome = episode_outcome(names[env.object_index[i]], c, t, env.max_episode_length, failures)
+                if outcome.success != bool(info["success"][i]):
+                    raise RuntimeError("episode_outcome disagrees with the env's success flag")
+                path = rec_p[: length + 1, i].copy()
+                outcome.human = throw_figures(rec_q[:length, i], path, c, t, env.step_dt)
+                if measure_kl:
+                    window = max(throw_window(c), 1)
+                    outcome.human["kl_human"] = float(np.mean(rec_kl[:window, i]))
+                if keep_paths:
+                    outcome.path, outcome.target = path, target[i].copy()
+                outcomes.append(outcome)
+                finished[i] += 1
+                filming.discard(i)
+                bar.update(1)
+            target[info["done"]] = env.target[info["done"]]  # the new episodes' p_target
     finally:
         bar.close()
         if camera is not None:
             camera.close()
     return Rollouts(outcomes, frames)
-
-
-def _fresh() -> dict[str, list]:
-    return {"q": [], "p": [], "c": [], "t": [], "kl": []}
 
 
 @dataclass
