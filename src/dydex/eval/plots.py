@@ -260,24 +260,25 @@ def sweep(cfg: SweepConfig) -> Path:
     return plot_lambda_sweep(points, cfg.out)
 
 
-def trajectories(cfg: TrajectoriesConfig) -> Path:
+def _policy_rollout(checkpoint: Path, objects: str, episodes: int, seed: int, **kw):
+    """`episodes` deterministic episodes per object of a checkpoint's policy pair (one env each);
+    the env's object names and the `Rollouts` (`kw` goes to `rollout`)."""
     from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env, rollout
 
-    ecfg = EvalConfig(
-        checkpoint=cfg.checkpoint,
-        objects=cfg.objects,
-        episodes=cfg.episodes,
-        envs_per_object=cfg.episodes,
-        seed=cfg.seed,
+    cfg = EvalConfig(
+        checkpoint=checkpoint, objects=objects, episodes=episodes, envs_per_object=episodes, seed=seed
     )
-    env, per_env = make_eval_env(ecfg)
+    env, per_env = make_eval_env(cfg)
     try:
-        result = rollout(
-            env, PolicyPair(checkpoint_file(cfg.checkpoint), env), per_env, cfg.seed, keep_paths=True
+        return [o.name for o in env.objects], rollout(
+            env, PolicyPair(checkpoint_file(checkpoint), env), per_env, seed, **kw
         )
     finally:
         env.close()
-    names = [o.name for o in env.objects]
+
+
+def trajectories(cfg: TrajectoriesConfig) -> Path:
+    names, result = _policy_rollout(cfg.checkpoint, cfg.objects, cfg.episodes, cfg.seed, keep_paths=True)
     return plot_object_paths(
         result.outcomes, cfg.out, title=f"{cfg.checkpoint} (seed {cfg.seed})", objects=names
     )
@@ -286,17 +287,9 @@ def trajectories(cfg: TrajectoriesConfig) -> Path:
 def frame_strip(cfg: StripConfig) -> Path:
     import imageio.v2 as imageio
 
-    from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env, rollout
     from dydex.eval.video import strip
 
-    ecfg = EvalConfig(
-        checkpoint=cfg.checkpoint, objects=cfg.object, episodes=1, envs_per_object=1, seed=cfg.seed
-    )
-    env, _ = make_eval_env(ecfg)
-    try:
-        result = rollout(env, PolicyPair(checkpoint_file(cfg.checkpoint), env), 1, cfg.seed, film=[0])
-    finally:
-        env.close()
+    _, result = _policy_rollout(cfg.checkpoint, cfg.object, 1, cfg.seed, film=[0])
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     imageio.imwrite(out, strip(result.frames[0], cfg.frames))
