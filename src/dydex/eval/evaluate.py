@@ -349,7 +349,10 @@ def evaluate(cfg: EvalConfig) -> dict:
     if cfg.scripted_baseline:
         base_env, _ = make_eval_env(dataclasses.replace(cfg, feature_source="geometric"))
         pair = ScriptedPair(base_env, cfg.seed, None if human is None else human.std.detach())
-        scripted = rollout(base_env, pair, per_env, cfg.seed, human, None, progress=cfg.progress)
+        try:
+            scripted = rollout(base_env, pair, per_env, cfg.seed, human, None, progress=cfg.progress)
+        finally:
+            base_env.close()
         result["scripted"] = summarise(scripted.outcomes, names)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
