@@ -1,0 +1,58 @@
+"""The privileged state: the true simulation state that experts act on (never a policy's input).
+
+Experts (`dydex.experts`) are baselines and teachers; they read the object's true pose and
+velocity, contacts and the arms' measured joint motion. Learned policies see only their
+observations (Eq. 2-3); a critic sees `HandoverEnv.state()` (Eq. 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from dydex.envs.handover import HandoverEnv
+
+
+@dataclass
+class PrivilegedState:
+    """True state of every env at the start of a control step. Every array is `(num_envs, ...)`,
+    world frame, metres, radians, seconds."""
+
+    q: dict[str, np.ndarray]
+    """Per agent, the 7 arm and 6 actuated hand joint angles (no noise). Shape: (n, 13)."""
+    qdot: dict[str, np.ndarray]
+    """Per agent, their velocities, rad/s. Shape: (n, 13)."""
+    p_obj: np.ndarray
+    """Object centre. Shape: (n, 3)."""
+    v_obj: np.ndarray
+    """Object centre's linear velocity, m/s. Shape: (n, 3)."""
+    contact: dict[str, np.ndarray]
+    """Per agent, whether its hand touches the object. Shape: (n,) bool."""
+    palm_pos: dict[str, np.ndarray]
+    """Per agent, the palm site's position. Shape: (n, 3)."""
+    target: np.ndarray
+    """p_target. Shape: (n, 3)."""
+    episode_step: np.ndarray
+    """Control steps since the episode started. Shape: (n,) int."""
+    object_index: np.ndarray
+    """Index into `HandoverEnv.objects` of each env's object. Shape: (n,) int."""
+
+    @classmethod
+    def from_env(cls, env: HandoverEnv) -> PrivilegedState:
+        qpos, qvel = env._gather("qpos"), env._gather("qvel")
+        agents = env.possible_agents
+        contact = {a: env._sensor(env.scene.hand_object_sensor(a)) > 0 for a in agents}
+        return cls(
+            q={a: qpos[:, env._idx[a].qpos].copy() for a in agents},
+            qdot={a: qvel[:, env._idx[a].qvel].copy() for a in agents},
+            p_obj=env.object_pos.copy(),
+            v_obj=qvel[:, env._obj_qvel : env._obj_qvel + 3].copy(),
+            contact=contact,
+            palm_pos={a: env.palm_pos(a).copy() for a in agents},
+            target=env.target.copy(),
+            episode_step=env.episode_length.copy(),
+            object_index=env.object_index.copy(),
+        )
