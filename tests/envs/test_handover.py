@@ -189,6 +189,8 @@ def test_bad_actions_get_a_clear_error(env):
         env.step({"thrower": np.zeros((3, 12)), "catcher": np.zeros((3, 13))})
     with pytest.raises(ValueError, match="NaN"):
         env.step({"thrower": np.full((3, 13), np.nan), "catcher": np.zeros((3, 13))})
+    with pytest.raises(KeyError, match=r"unknown \['pitcher'\]"):
+        env.step({"thrower": np.zeros((3, 13)), "catcher": np.zeros((3, 13)), "pitcher": np.zeros((3, 13))})
 
 
 def test_catcher_history_shifts_and_resets():

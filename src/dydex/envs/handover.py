@@ -480,6 +480,9 @@ class HandoverEnv:
     def _actions_to_ctrl(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         ctrl = np.zeros((self.num_envs, self._groups[0].sim.model.nu))
         noise = self.cfg.randomization
+        unknown = sorted(set(actions) - set(AGENTS))
+        if unknown:
+            raise KeyError(f"actions must hold exactly the agents {AGENTS}, got unknown {unknown}")
         for agent in AGENTS:
             if agent not in actions:
                 raise KeyError(f"actions must hold an entry for every agent {AGENTS}, missing {agent!r}")
