@@ -26,7 +26,7 @@ TIMESTEP = 1.0 / 120.0
 """Physics step (seconds): 120 Hz, the paper's simulation rate."""
 
 MARKER_GROUP = 4
-OBJECT_RESTITUTION = 0.1
+OBJECT_RESTITUTION = 0.0
 """Nominal coefficient of restitution of the object's contacts."""
 OBJECT_SOLMIX = 1000.0
 """The object's solref dominates the mix in every contact it is part of."""
@@ -79,6 +79,18 @@ class SceneConfig:
     """Distance (metres, along +x) of the backdrop wall the head camera sees behind the workspace."""
     solver_iterations: int = 30
     """Constraint solver iterations (MuJoCo `opt.iterations`)."""
+    object_condim: int = 6
+    """Contact dimensionality of the object's contacts: 6 adds torsional and rolling friction, so a
+    caught object neither spins nor rolls off a flat palm (3: sliding friction only)."""
+    object_torsional_friction: float = 0.05
+    """Torsional friction coefficient of the object's contacts, metres (used with condim >= 4)."""
+    object_rolling_friction: float = 0.01
+    """Rolling friction coefficient of the object's contacts, metres (used with condim 6)."""
+    object_restitution: float = OBJECT_RESTITUTION
+    """Nominal coefficient of restitution of the object's contacts (randomisation, when on, sets
+    its own: `RandomizationConfig.restitution_base` plus the sampled offset)."""
+    hand_friction: float = 2.0
+    """Sliding friction of the palm, finger and thumb geoms (rubber-like pads)."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.timestep <= 0.02:
@@ -89,6 +101,13 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.backdrop_distance must be > 1 m, got {self.backdrop_distance}")
         if self.solver_iterations < 1:
             raise ValueError(f"SceneConfig.solver_iterations must be >= 1, got {self.solver_iterations}")
+        if not 0.0 <= self.object_restitution < 1.0:
+            raise ValueError(f"SceneConfig.object_restitution must be in [0, 1), got {self.object_restitution}")
+        if self.object_condim not in (1, 3, 4, 6):
+            raise ValueError(f"SceneConfig.object_condim must be one of 1, 3, 4, 6, got {self.object_condim}")
+        for name in ("object_torsional_friction", "object_rolling_friction", "hand_friction"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"SceneConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -301,9 +320,14 @@ def build_scene(obj: str | ObjectSpec = "cube", config: SceneConfig | None = Non
     _add_world(spec, cfg)
     robot = build_robot(spec)
     _add_target(spec, cfg)
-    add_object_to_spec(spec, obj_spec, pos=(0.4, -0.17, 1.3), name="object")
+    add_object_to_spec(spec, obj_spec, pos=(0.4, -0.17, 1.3), name="object", condim=cfg.object_condim)
     geom = spec.geom("object_geom")
-    geom.solref = [CONTACT_TIMECONST, float(restitution_to_dampratio(OBJECT_RESTITUTION))]
+    geom.friction = [obj_spec.friction, cfg.object_torsional_friction, cfg.object_rolling_friction]
+    for side in robot.sides.values():
+        for body in side.hand_bodies:
+            for hand_geom in spec.body(body).geoms:
+                hand_geom.friction = [cfg.hand_friction, *hand_geom.friction[1:]]
+    geom.solref = [CONTACT_TIMECONST, float(restitution_to_dampratio(cfg.object_restitution))]
     geom.solmix = OBJECT_SOLMIX
     # Batched contact queries. An arm's contacts with anything but the object are unintended
     # (self-collision, the other arm, the torso, the floor): arm_any - arm_object.

@@ -41,7 +41,7 @@ class RandomizationConfig:
     """Scale factor."""
     restitution: bool = True
     """Offset the coefficient of restitution of the object's contacts."""
-    restitution_base: float = 0.1
+    restitution_base: float = 0.0
     """Nominal restitution the offset is added to (see `randomization.restitution_to_dampratio`)."""
     restitution_range: tuple[float, float] = (-0.04, 0.04)
     """Additive offset."""

@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from dydex.assets.robot import AGENT_SIDES, grip_targets
-from dydex.demos.kinematics import rotation_error
+from dydex.demos.kinematics import axis_angle_matrix, rotation_error
 from dydex.demos.trajectory import GRAVITY, eval_quintic, quintic
 from dydex.envs.handover import ACTION_DIM, HandoverEnv
 from dydex.envs.privileged import PrivilegedState
@@ -48,7 +48,7 @@ class ScriptedCatcherConfig:
 
     catch_height: float = 0.0
     """Height of the object's centre at the planned meeting, relative to p_target's z."""
-    give: tuple[float, float, float] = (0.55, 0.55, 0.8)
+    give: tuple[float, float, float] = (0.55, 0.55, 0.5)
     """Palm velocity at the meeting as a fraction of the object's, per world axis (x, y, z)."""
     close_lead: float = 0.05
     """The fingers start to close this long before the predicted contact (or at contact)."""
@@ -56,6 +56,14 @@ class ScriptedCatcherConfig:
     """Seconds from first contact to rest."""
     brake_travel: float = 0.3
     """Palm travel while braking, as a fraction of v T (its speed at contact times brake_time)."""
+    hold_tilt: tuple[float, float] = (0.0, 0.0)
+    """Radians: from the first contact the palm turns by these angles about the world x (forward)
+    and y (left) axes, so that a held object rests against the medial side of the palm and its
+    heel instead of sliding out through the thumb-index gap (the ready palm slopes down toward
+    the thumb and the fingertips)."""
+    grip: tuple[float, float, float, float, float, float] | None = None
+    """Hand joint targets after the grip closes, radians (thumb yaw, thumb pitch, index, middle,
+    ring, little); None: the thrower's grasp targets (`assets.robot.grip_targets`)."""
     min_plan_time: float = 0.02
     """The intercept is never planned over less than this (avoids a singular quintic)."""
     position_gain: float = 8.0
@@ -71,7 +79,9 @@ class ScriptedCatcherConfig:
     moves this fast toward the catcher's palm (horizontally)."""
     release_steps: int = 2
     """Control steps without thrower contact before the object counts as thrown (an object that
-    hops on the palm during the swing loses contact for one step)."""
+    hops on the palm during the swing loses contact for a step or two)."""
+    release_clearance: float = 0.03
+    """Metres: ... and its centre is this much farther from the thrower's palm than when held."""
     max_reach: float = 0.3
     """The palm's goal stays within this distance of its ready position (never chase the object
     into the thrower's hand)."""
@@ -132,7 +142,7 @@ class ScriptedCatcher:
         lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
         self.open_hand = env.hold_action()["catcher"][0, ARM_DOF:]
         targets = grip_targets(AGENT_SIDES["catcher"])
-        grip = np.array([targets[a] for a in side.hand_actuators])
+        grip = np.array([targets[a] for a in side.hand_actuators]) if self.cfg.grip is None else np.array(self.cfg.grip)
         self.closed_hand = np.clip(2.0 * (grip - lo) / (hi - lo) - 1.0, -1.0, 1.0)
         n = env.num_envs
         # The object's centre over the palm site when it rests there, palm frame (per env's object).
@@ -196,7 +206,9 @@ class ScriptedCatcher:
         toward[:, 2] = 0.0
         toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-6)
         approach = np.einsum("ni,ni->n", toward, state.v_obj)
-        thrown = (self.free_steps >= cfg.release_steps) & (approach > cfg.release_speed)
+        away = np.linalg.norm(state.p_obj - state.palm_pos["thrower"], axis=1)
+        away -= np.linalg.norm(self.offset, axis=1) + cfg.release_clearance
+        thrown = (self.free_steps >= cfg.release_steps) & (approach > cfg.release_speed) & (away > 0)
         self.phase[(self.phase == READY) & thrown] = INTERCEPT
         touched = state.contact["catcher"] & (self.phase == INTERCEPT)
         if touched.any():
@@ -240,10 +252,13 @@ class ScriptedCatcher:
         p_obj, v_obj = state.p_obj[rows], state.v_obj[rows]
         z = state.target[rows, 2] + cfg.catch_height
         t, meet = crossing(p_obj, v_obj, z)
-        falling_past = np.isnan(t)
-        # Already below the catch height (or never reaching it): meet it where it is now.
-        t = np.where(falling_past, cfg.min_plan_time, t)
-        meet[falling_past] = p_obj[falling_past]
+        # Never reaching the catch height on this arc (still being thrown, or already past it): keep
+        # the ready pose, or the hold after a bounce.
+        unreachable = np.isnan(t)
+        t = np.where(unreachable, 1.0, t)
+        meet[unreachable] = (self.p_ready[rows] + np.einsum("nij,nj->ni", rot[rows], self.offset[rows]))[
+            unreachable
+        ]
         self.predicted[rows] = meet
         v_meet = v_obj + np.array([0.0, 0.0, -GRAVITY]) * t[:, None]
         offset_world = np.einsum("nij,nj->ni", rot[rows], self.offset[rows])
@@ -270,6 +285,10 @@ class ScriptedCatcher:
         self.brake_plan[:, ids] = quintic(pos[ids], v0, zeros, goal, zeros, zeros, cfg.brake_time)
         self.brake_start[ids] = step[ids]
         self.p_ready[ids] = goal  # where the palm holds after the brake
+        ax, ay = cfg.hold_tilt
+        if ax or ay:
+            tilt = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), ay) @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), ax)
+            self.R_ready[ids] = tilt @ self.R_ready[ids]
         self.phase[ids] = BRAKE
 
 
