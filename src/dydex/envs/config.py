@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 from dydex.envs.features import FEATURE_SOURCES
 from dydex.envs.rewards import RewardConfig
+
+MAX_OBJECT_RADIUS = 0.25
+"""Largest bounding radius (m) of a user object. The hands span about 0.2 m and the catalogue's
+largest object, the bottle, has 0.104 m; a 2 m sphere swallows the robot's head camera, so every
+episode ends at its first step (out of view)."""
+_OBJECT_FILE_SUFFIXES = (".yaml", ".yml", ".json")
 
 
 def _check_range(owner: str, name: str, value: tuple[float, float]) -> None:
@@ -28,7 +36,11 @@ class RandomizationConfig:
     object_mass: bool = True
     """Sample the object's mass (inertia scaled with it)."""
     object_mass_range: tuple[float, float] = (0.3, 0.5)
-    """kg, sampled (replaces the catalogue mass)."""
+    """kg, sampled for the catalogue's objects (replaces their catalogue mass), the paper's range."""
+    user_mass_scale_range: tuple[float, float] = (0.75, 1.25)
+    """Factor on a user object's own mass (objects from a user file, split "user"): the mass in the
+    file is the centre of its randomisation. The default is the paper's relative spread (0.4 kg
+    +- 25 %)."""
     object_color: bool = True
     """Sample the object's RGB colour uniformly in [0, 1]^3."""
     joint_stiffness: bool = True
@@ -74,7 +86,7 @@ class RandomizationConfig:
             raise ValueError(
                 f"RandomizationConfig.object_mass_range must be > 0 kg, got {self.object_mass_range}"
             )
-        for name in ("joint_stiffness_range", "joint_damping_range"):
+        for name in ("joint_stiffness_range", "joint_damping_range", "user_mass_scale_range"):
             if getattr(self, name)[0] <= 0:
                 raise ValueError(f"RandomizationConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.restitution_base < 1.0:
@@ -169,3 +181,32 @@ class EnvConfig:
         for name in ("joint_noise", "min_object_height", "max_target_distance", "min_palm_distance"):
             if getattr(self, name) < 0:
                 raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)}")
+        check_user_objects(self.objects)
+
+
+def check_user_objects(selection: str | Sequence) -> None:
+    """Refuse user objects (from the object files in an `EnvConfig.objects` selection) that the
+    task cannot use: one named like a catalogue object, which it would stand in for under that
+    name in every table, video and scripted throw; one larger than MAX_OBJECT_RADIUS. Raises
+    ObjectSpecError (a ValueError) naming the file, the object and what is allowed."""
+    from dydex.assets.objects import CATALOGUE, ObjectSpecError, load_object_file
+
+    items = selection.split(",") if isinstance(selection, str) else list(selection)
+    for item in items:
+        if not isinstance(item, str | Path) or not str(item).strip().lower().endswith(_OBJECT_FILE_SUFFIXES):
+            continue
+        path = str(item).strip()
+        for index, obj in enumerate(load_object_file(path)):
+            where = f"{path}: objects[{index}]"
+            if obj.name in CATALOGUE:
+                raise ObjectSpecError(
+                    f"{where}: name {obj.name!r} is a catalogue object's; give your object another name "
+                    f"(taken: {', '.join(CATALOGUE)})"
+                )
+            radius = obj.bounding_radius()
+            if radius > MAX_OBJECT_RADIUS:
+                raise ObjectSpecError(
+                    f"{where}: object {obj.name!r} is too large for the hands: bounding radius "
+                    f"{radius:.3g} m, allowed up to {MAX_OBJECT_RADIUS} m (the catalogue's largest, "
+                    "bottle, is 0.104 m)"
+                )

@@ -4,6 +4,10 @@ Physical terms are written into the batch's per-env model parameters (`BatchedSi
 reset; observation and action noise live in the env. Every draw comes from the generator passed
 in (the env's seeded one).
 
+Mass: a catalogue object's mass is drawn from `object_mass_range` (the paper's U(0.3, 0.5) kg, in
+place of its catalogue mass); a user object's (split "user") is its own mass times a factor drawn
+from `user_mass_scale_range`, so that the mass its file states is the centre of the draws.
+
 Restitution: MuJoCo has no coefficient of restitution; a contact is a spring-damper whose damping
 ratio sets how much of the approach speed survives the impact. The object's geom carries the
 contact parameters (its `solmix` dominates every contact it makes), and the sampled restitution
@@ -39,6 +43,7 @@ class DomainRandomizer:
         self._robot_dofs = model.jnt_dofadr[robot_joints]
         # Nominal values, copied before anything is expanded.
         self._mass0 = float(model.body_mass[self._obj_body])
+        self._user_object = scene.obj.split == "user"
         self._inertia0 = model.body_inertia[self._obj_body].copy()
         self._gain0 = model.actuator_gainprm.copy()
         self._bias0 = model.actuator_biasprm.copy()
@@ -61,7 +66,10 @@ class DomainRandomizer:
             return drawn
         setconst = False
         if cfg.on("object_mass"):
-            mass = rng.uniform(*cfg.object_mass_range, size=n)
+            if self._user_object:
+                mass = self._mass0 * rng.uniform(*cfg.user_mass_scale_range, size=n)
+            else:
+                mass = rng.uniform(*cfg.object_mass_range, size=n)
             sim.expand("body_mass")[env_ids, self._obj_body] = mass
             sim.expand("body_inertia")[env_ids, self._obj_body] = (
                 self._inertia0 * (mass / self._mass0)[:, None]
