@@ -25,6 +25,16 @@ def test_demo_smoke_run(tmp_path):
     assert strip.shape == (2 * 240 + 4, 6 * 320 + 5 * 4, 3)
 
 
+def test_demo_runs_from_any_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default checkpoint is the repository's checkpoints/mappo_rgb
+    demo(DemoConfig(objects="cube", episodes=1))
+    result = json.loads((tmp_path / "out" / "demo" / "eval.json").read_text())
+    assert result["checkpoint"].endswith("checkpoints/mappo_rgb/checkpoint.pt")
+    assert result["table"]["cube"]["episodes"] == 1 and (tmp_path / "out" / "demo" / "strip.png").is_file()
+
+
 def test_demo_needs_at_least_one_episode():
     with pytest.raises(ValueError, match="DemoConfig.episodes must be >= 1"):
         DemoConfig(episodes=0)
+    with pytest.raises(ValueError, match="DemoConfig.seed must be >= 0"):
+        DemoConfig(seed=-1)

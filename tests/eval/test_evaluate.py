@@ -50,8 +50,11 @@ def test_same_seed_same_table_and_files_read_back(tmp_path):
         assert csv_rows[name]["hit_rate"] == pytest.approx(table[name]["hit_rate"], abs=1e-6)
         assert csv_rows[name]["success_rate"] == pytest.approx(table[name]["success_rate"], abs=1e-6)
         assert md_rows[name]["hit_rate"] == pytest.approx(table[name]["hit_rate"], abs=5e-4)
-        for f in FAILURES:
+    for f in FAILURES:
+        for name in ("cube", "sphere"):
             assert csv_rows[name][f] == table[name]["failures"][f]
+        assert csv_rows["total"][f] == table["average"]["failures"][f]  # the json's are totals
+        assert csv_rows["average"][f] == pytest.approx(table["average"]["failures"][f] / 2)
 
 
 def test_another_seed_draws_other_episodes(tmp_path):
@@ -85,6 +88,37 @@ def test_writers_round_trip_a_constructed_result():
     rows = read_csv(to_csv(result))
     assert rows["cube"]["episodes"] == 8 and rows["cube"]["object_fell"] == 1
     assert np.isnan(rows["cube"]["jerk_rms"])  # not measured: an empty cell
+
+
+def test_failure_tables_say_total_and_the_scripted_baseline_is_shown_per_object():
+    def row(hit, success, fell, episodes=4):
+        failures = dict.fromkeys(FAILURES, 0) | {"object_fell": fell}
+        return {"episodes": episodes, "hit_rate": hit, "success_rate": success, "failures": failures}
+
+    table = {"cube": row(0.5, 0.25, 3), "sphere": row(1.0, 0.75, 1), "average": row(0.75, 0.5, 4, 8)}
+    scripted = {"cube": row(0.25, 0.0, 2), "sphere": row(0.75, 0.5, 0), "average": row(0.5, 0.25, 2, 8)}
+    md = markdown({"table": table, "scripted": scripted})
+    lines = md.splitlines()
+    failure_head = lines[lines.index("Episodes ending on each failure (one episode can meet several):") + 2]
+    assert failure_head == "| | cube | sphere | total |"
+    assert "| object_fell | 3 | 1 | 4 |" in lines
+    assert "| object_fell, scripted | 2 | 0 | 2 |" in lines
+    assert "| Hit rate, scripted | 25.0% | 75.0% | 50.0% |" in lines
+    assert "| Success rate, scripted | 0.0% | 50.0% | 25.0% |" in lines
+    rows = read_csv(to_csv({"table": table}))
+    assert rows["average"]["object_fell"] == 2.0 and rows["average"]["episodes"] == 4.0  # means
+    assert rows["total"]["object_fell"] == 4 and rows["total"]["episodes"] == 8  # sums
+    assert np.isnan(rows["total"]["hit_rate"])
+
+
+def test_episodes_not_a_multiple_of_the_envs_run_exactly_as_asked(tmp_path):
+    from dydex.eval.evaluate import episode_budgets
+
+    budgets = episode_budgets(7, 5, 2)  # 5 envs per object, objects alternate: 2, 2, 1, 1, 1 each
+    assert budgets.tolist() == [2, 2, 2, 2, 1, 1, 1, 1, 1, 1]
+    assert budgets[0::2].sum() == budgets[1::2].sum() == 7
+    result = evaluate(_small(tmp_path, objects="cube", episodes=3, envs_per_object=2, human_policy=None))
+    assert result["table"]["cube"]["episodes"] == 3 and result["episodes_per_object"] == 3
 
 
 def test_objects_from_a_user_object_file(tmp_path):
@@ -123,6 +157,7 @@ def test_video_writes_readable_mp4s(tmp_path):
         ({"episodes": 0}, "EvalConfig.episodes must be >= 1"),
         ({"envs_per_object": 0}, "EvalConfig.envs_per_object must be >= 1"),
         ({"video_height": 8}, "EvalConfig.video_height must be >= 32"),
+        ({"seed": -1}, "EvalConfig.seed must be >= 0"),
     ],
 )
 def test_bad_config_names_the_field(kw, match):
@@ -133,6 +168,17 @@ def test_bad_config_names_the_field(kw, match):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint file"):
         evaluate(_small(tmp_path, checkpoint=tmp_path / "nope"))
+
+
+def test_committed_checkpoints_are_found_from_any_directory(tmp_path, monkeypatch):
+    from dydex.eval.evaluate import checkpoint_file
+
+    monkeypatch.chdir(tmp_path)
+    assert checkpoint_file(Path("checkpoints/mappo_rgb")) == CHECKPOINT.parent / "mappo_rgb" / "checkpoint.pt"
+    with pytest.raises(
+        FileNotFoundError, match=f"looked for {tmp_path}/checkpoints/nope and .*/checkpoints/nope"
+    ):
+        checkpoint_file(Path("checkpoints/nope"))
 
 
 def test_evaluation_never_uses_the_training_curriculum(tmp_path):

@@ -37,6 +37,8 @@ class DemoConfig:
     """Output directory."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"DemoConfig.seed must be >= 0, got {self.seed}")
         if self.episodes < 1:
             raise ValueError(f"DemoConfig.episodes must be >= 1, got {self.episodes}")
 

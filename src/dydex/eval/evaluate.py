@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dydex.checkpoints import CheckpointError, candidates, load, require_keys
 from dydex.envs.adapters import joint_observation, split_action
 from dydex.envs.config import EnvConfig, RandomizationConfig, RewardConfig
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
@@ -46,11 +47,14 @@ HUMAN_LABELS = {
 
 
 def checkpoint_file(path: Path) -> Path:
-    """`path` itself if it is a file, else `path/checkpoint.pt` (a run directory)."""
-    path = Path(path)
-    file = path / "checkpoint.pt" if path.is_dir() else path
-    if not file.is_file():
-        raise FileNotFoundError(f"checkpoint: no checkpoint file at {file}")
+    """`path` itself if it is a file, else `path/checkpoint.pt` (a run directory). A relative path
+    that does not exist from the working directory is looked up in the repository the package is
+    installed from, where the committed checkpoints are (see `dydex.checkpoints`)."""
+    places = [p / "checkpoint.pt" if p.is_dir() else p for p in candidates(path)]
+    file = next((p for p in places if p.is_file()), None)
+    if file is None:
+        looked = " and ".join(str(p.resolve()) for p in places)
+        raise FileNotFoundError(f"checkpoint: no checkpoint file at {path} (looked for {looked})")
     if not (file.parent / "config.json").is_file():
         raise FileNotFoundError(f"checkpoint: no config.json next to {file} (the run's resolved config)")
     return file
@@ -66,7 +70,9 @@ def load_agents(checkpoint: Path, env: HandoverEnv) -> tuple[dict[str, Agent], s
     file = checkpoint_file(checkpoint)
     run_cfg = run_config(file)
     algo = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), algo=run_cfg["algo"]["algo"])
-    saved = torch.load(file, weights_only=False)["agents"]
+    blob = load(file)
+    require_keys(blob, ("agents",), file)
+    saved = blob["agents"]
     state_dim = env.state_space.shape[0]
     if algo.algo == "mappo":
         specs = [AgentSpec(a, env.observation_spaces[a].shape[0], 13, state_dim) for a in AGENTS]
@@ -74,6 +80,10 @@ def load_agents(checkpoint: Path, env: HandoverEnv) -> tuple[dict[str, Agent], s
         specs = [AgentSpec("agent", sum(env.observation_spaces[a].shape[0] for a in AGENTS), 26, state_dim)]
     agents = {}
     for spec in specs:
+        if spec.name not in saved:
+            raise CheckpointError(
+                f"checkpoint {file} holds agents {sorted(saved)}, its config.json says {algo.algo}"
+            )
         agent = Agent(spec, algo)
         agent.load_state_dict(saved[spec.name])
         agents[spec.name] = agent.eval()
@@ -151,7 +161,7 @@ class Rollouts:
 def rollout(
     env: HandoverEnv,
     pair,
-    per_env: int,
+    per_env: int | np.ndarray,
     seed: int,
     human=None,
     film: list[int] | None = None,
@@ -162,6 +172,7 @@ def rollout(
     """Run `per_env` whole episodes in every env of `env`; measure each one.
 
     Args:
+        per_env: episodes of each env, one number for all or Shape: (num_envs,).
         pair: `PolicyPair` or `ScriptedPair`.
         human: pi* (a `HumanPolicy`) for the KL figure, or None.
         film: envs whose first episode is filmed (two views per control step).
@@ -172,6 +183,7 @@ def rollout(
     from dydex.eval.video import TwoViewCamera
 
     n = env.num_envs
+    per_env = np.broadcast_to(np.asarray(per_env, dtype=int), (n,))
     names = [o.name for o in env.objects]
     arm = env._idx["thrower"].qpos[:7]
     obs = env.reset(seed=seed)
@@ -187,7 +199,9 @@ def rollout(
     target = env.target.copy()
     finished = np.zeros(n, dtype=int)
     outcomes: list[Outcome] = []
-    bar = tqdm(total=n * per_env, desc=f"episodes ({pair.name})", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=int(per_env.sum()), desc=f"episodes ({pair.name})", disable=not progress, dynamic_ncols=True
+    )
     try:
         while (finished < per_env).any():
             if camera is not None:
@@ -244,11 +258,15 @@ class EvalConfig:
     episodes: int = 1000
     """Episodes per object."""
     seed: int = 0
-    """Seed of the env (targets, randomisation, noise)."""
+    """Seed of the env (targets, randomisation, noise), >= 0."""
     randomization: bool = True
-    """Domain randomisation on (the paper evaluates with it)."""
+    """Domain randomisation on (the paper evaluates with it). A catalogue object's mass is then drawn
+    from U(0.3, 0.5) kg, the paper's range; a user object's mass is its own mass times U(0.75, 1.25),
+    so the object file's mass is the centre of its randomisation (docs/objects.md)."""
     envs_per_object: int = 50
-    """Parallel envs per object (each runs episodes/envs_per_object whole episodes)."""
+    """Parallel envs per object. Each runs whole episodes from reset, all of them counted; when
+    `episodes` is not a multiple of it, the first `episodes mod envs_per_object` envs of an object
+    run one episode more, so that every object gets exactly `episodes`."""
     feature_source: str = ""
     """Override the run's feature source ("geometric", "rgb", "none"); empty: the run's own."""
     human_policy: Path | None = Path("checkpoints/human/policy.pt")
@@ -272,15 +290,27 @@ class EvalConfig:
                 raise ValueError(f"EvalConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.video_height < 32:
             raise ValueError(f"EvalConfig.video_height must be >= 32, got {self.video_height}")
+        if self.seed < 0:
+            raise ValueError(f"EvalConfig.seed must be >= 0, got {self.seed}")
 
 
-def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, int]:
-    """The evaluation env (the run's env settings, `cfg`'s objects) and the episodes per env."""
+def episode_budgets(episodes: int, envs_per_object: int, num_objects: int) -> np.ndarray:
+    """Episodes of each eval env so that every object gets exactly `episodes`: env i (object
+    i mod K, the j = i // K-th env of it) runs episodes // P, plus one if j < episodes mod P, with
+    P = min(envs_per_object, episodes) envs per object. Shape: (P * K,)."""
+    per_object = min(envs_per_object, episodes)
+    j = np.arange(per_object * num_objects) // num_objects
+    return episodes // per_object + (j < episodes % per_object)
+
+
+def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, np.ndarray]:
+    """The evaluation env (the run's env settings, `cfg`'s objects) and the episodes of each env
+    (`episode_budgets`), Shape: (num_envs,)."""
     from dydex.assets.objects import resolve_objects
 
     names = resolve_objects(cfg.objects)
     per_object = min(cfg.envs_per_object, cfg.episodes)
-    per_env = -(-cfg.episodes // per_object)
+    per_env = episode_budgets(cfg.episodes, cfg.envs_per_object, len(names))
     overrides = {"feature_source": cfg.feature_source} if cfg.feature_source else {}
     env_cfg = run_env_config(
         cfg.checkpoint,
@@ -324,10 +354,11 @@ def evaluate(cfg: EvalConfig) -> dict:
     env, per_env = make_eval_env(cfg)
     names = [o.name for o in env.objects]
     human = None
-    if cfg.human_policy is not None and Path(cfg.human_policy).is_file():
+    found = [p for p in candidates(cfg.human_policy) if p.is_file()] if cfg.human_policy is not None else []
+    if found:
         from dydex.policies.human import load_human_policy
 
-        human = load_human_policy(cfg.human_policy)
+        human = load_human_policy(found[0])
     film = None
     if cfg.video:
         # Env i throws object i mod (number of objects): env k is the first of object k.
@@ -340,7 +371,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     result = {
         "checkpoint": str(file),
         "objects": cfg.objects,
-        "episodes_per_object": per_env * (env.num_envs // len(names)),
+        "episodes_per_object": cfg.episodes,
         "seed": cfg.seed,
         "randomization": cfg.randomization,
         "feature_source": env.cfg.feature_source,
@@ -376,34 +407,57 @@ def evaluate(cfg: EvalConfig) -> dict:
 
 
 def markdown(result: dict) -> str:
-    """The paper's table (one column per object, rows hit and success rate), then the failure counts
-    and, where measured, the human-likeness figures (policy, and scripted thrower beside it)."""
+    """The paper's table (one column per object and their average, rows hit and success rate), the
+    failure counts (one column per object and their total) and, where measured, the human-likeness
+    figures; with the scripted baseline, its per-object rates and failure counts beside."""
     table = result["table"]
     names = [k for k in table if k != "average"]
-    cols = names + ["average"]
-    head = "| | " + " | ".join(n if n != "average" else "avg." for n in cols) + " |"
-    sep = "|---" * (len(cols) + 1) + "|"
-    lines = [head, sep]
-    for metric, label in (("hit_rate", "Hit rate"), ("success_rate", "Success rate")):
-        lines.append(f"| {label} | " + " | ".join(f"{100 * table[n][metric]:.1f}%" for n in cols) + " |")
-    lines += ["", "Episodes ending on each failure (one episode can meet several):", "", head, sep]
-    for f in FAILURES:
-        lines.append(f"| {f} | " + " | ".join(str(table[n]["failures"][f]) for n in cols) + " |")
+    scripted = result.get("scripted")
+
+    def head(last: str) -> list[str]:
+        return ["| | " + " | ".join([*names, last]) + " |", "|---" * (len(names) + 2) + "|"]
+
+    def rates(source: dict, suffix: str = "") -> list[str]:
+        return [
+            f"| {label}{suffix} | "
+            + " | ".join(f"{100 * source[n][metric]:.1f}%" for n in [*names, "average"])
+            + " |"
+            for metric, label in (("hit_rate", "Hit rate"), ("success_rate", "Success rate"))
+        ]
+
+    def failures(source: dict, suffix: str = "") -> list[str]:
+        cols = [*names, "average"]  # "average" holds the totals (see `metrics.summarise`)
+        return [
+            f"| {f}{suffix} | " + " | ".join(str(source[n]["failures"][f]) for n in cols) + " |"
+            for f in FAILURES
+        ]
+
+    lines = head("avg.") + rates(table)
+    lines += ["", "Episodes ending on each failure (one episode can meet several):", "", *head("total")]
+    lines += failures(table)
+    if scripted is not None:
+        lines += failures(scripted, ", scripted")
     if "human" in table["average"]:
-        lines += ["", "Human-likeness of the throws (means per object):", "", head, sep]
+        lines += ["", "Human-likeness of the throws (means per object):", "", *head("avg.")]
         for source, label in (("table", "policy"), ("scripted", "scripted")):
             if source not in result:
                 continue
             for k in HUMAN_KEYS:
                 if k in result[source]["average"].get("human", {}):
-                    cells = [_fmt(result[source][n].get("human", {}).get(k, float("nan"))) for n in cols]
+                    cells = [
+                        _fmt(result[source][n].get("human", {}).get(k, float("nan")))
+                        for n in [*names, "average"]
+                    ]
                     lines.append(f"| {HUMAN_LABELS[k]}, {label} | " + " | ".join(cells) + " |")
-    if "scripted" in result:
-        s = result["scripted"]["average"]
+    if scripted is not None:
+        s = scripted["average"]
         lines += [
             "",
-            f"Scripted thrower (catcher holding still): hit {100 * s['hit_rate']:.1f}%, "
-            f"success {100 * s['success_rate']:.1f}%.",
+            "Scripted thrower (catcher holding still), same objects and seeds: "
+            f"hit {100 * s['hit_rate']:.1f}%, success {100 * s['success_rate']:.1f}% on average.",
+            "",
+            *head("avg."),
+            *rates(scripted, ", scripted"),
         ]
     return "\n".join(lines)
 
@@ -415,19 +469,35 @@ def _fmt(x: float) -> str:
 
 
 def to_csv(result: dict) -> str:
-    """One row per object and the average: episodes, rates, failure counts, human-likeness."""
+    """One row per object, then "average" (the mean over the objects of every column: episodes,
+    rates, failure counts, human-likeness) and "total" (episodes and failure counts summed over
+    the objects; the rate and human-likeness cells empty)."""
     table = result["table"]
+    names = [k for k in table if k != "average"]
     human = list(HUMAN_KEYS)
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(["object", "episodes", "hit_rate", "success_rate", *FAILURES, *human])
-    for name, row in table.items():
-        h = row.get("human", {})
+    for name in names:
+        row, h = table[name], table[name].get("human", {})
         writer.writerow(
             [name, row["episodes"], f"{row['hit_rate']:.6f}", f"{row['success_rate']:.6f}"]
             + [row["failures"][f] for f in FAILURES]
             + [f"{h[k]:.6g}" if k in h else "" for k in human]
         )
+    avg, h = table["average"], table["average"].get("human", {})
+    mean = lambda values: f"{np.mean(values):.6g}"  # noqa: E731
+    writer.writerow(
+        ["average", mean([table[n]["episodes"] for n in names])]
+        + [f"{avg['hit_rate']:.6f}", f"{avg['success_rate']:.6f}"]
+        + [mean([table[n]["failures"][f] for n in names]) for f in FAILURES]
+        + [f"{h[k]:.6g}" if k in h else "" for k in human]
+    )
+    writer.writerow(
+        ["total", sum(table[n]["episodes"] for n in names), "", ""]
+        + [sum(table[n]["failures"][f] for n in names) for f in FAILURES]
+        + [""] * len(human)
+    )
     return buf.getvalue()
 
 

@@ -86,7 +86,8 @@ def episode_outcome(
 
 def summarise(outcomes: list[Outcome], objects: list[str] | None = None) -> dict:
     """Per-object table: episodes, hit rate, success rate, failure counts, mean human-likeness
-    figures; and "average", the unweighted mean of the per-object rates (the paper's avg.)."""
+    figures; and "average": the unweighted mean of the per-object rates and human-likeness figures
+    (the paper's avg.), with `episodes` and `failures` the totals over the objects."""
     objects = objects or sorted({o.object for o in outcomes})
     table: dict = {}
     for name in objects:
