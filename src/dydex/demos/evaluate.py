@@ -199,6 +199,8 @@ class MeasureConfig:
     """The scripted thrower."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"MeasureConfig.seed must be >= 0, got {self.seed}")
         if self.episodes_per_object < 1:
             raise ValueError(
                 f"MeasureConfig.episodes_per_object must be >= 1, got {self.episodes_per_object}"

@@ -59,6 +59,8 @@ class RecordConfig:
     """The scripted thrower (source scripted)."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"RecordConfig.seed must be >= 0, got {self.seed}")
         if self.episodes < 1:
             raise ValueError(f"RecordConfig.episodes must be >= 1, got {self.episodes}")
         if self.num_envs < 1:

@@ -74,6 +74,8 @@ class AblateConfig:
             raise ValueError(f"AblateConfig.profile must be one of {sorted(PROFILES)}, got {self.profile!r}")
         if self.budget_s < 0:
             raise ValueError(f"AblateConfig.budget_s must be >= 0, got {self.budget_s}")
+        if any(seed < 0 for seed in self.seeds):
+            raise ValueError(f"AblateConfig.seeds must be >= 0, got {self.seeds}")
         if self.budget_s == 0 and self.iterations < 1:
             raise ValueError("AblateConfig: give a budget_s > 0 or iterations >= 1")
         unknown = set(self.variants) - set(VARIANTS)

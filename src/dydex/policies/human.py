@@ -127,6 +127,8 @@ class BCTrainConfig:
     """The network."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"BCTrainConfig.seed must be >= 0, got {self.seed}")
         for name in ("epochs", "batch_size", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"BCTrainConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -285,6 +287,8 @@ class BCEvalConfig:
     """Simulation threads (0: one per CPU)."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"BCEvalConfig.seed must be >= 0, got {self.seed}")
         if self.episodes_per_object < 1 or self.num_envs < 1:
             raise ValueError(
                 "BCEvalConfig.episodes_per_object and num_envs must be >= 1, "

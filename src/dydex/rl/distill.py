@@ -72,6 +72,8 @@ class DistillConfig:
     """torch intra-op threads (rendering and the encoder share the cores)."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"DistillConfig.seed must be >= 0, got {self.seed}")
         for name in ("num_envs", "rounds", "steps_per_round", "epochs", "minibatch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -51,6 +51,8 @@ class ThrowGridConfig:
     """Env seed (p_target, colours)."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"ThrowGridConfig.seed must be >= 0, got {self.seed}")
         if self.frames < 1 or self.every < 1:
             raise ValueError(
                 f"ThrowGridConfig.frames and every must be >= 1, got {self.frames}, {self.every}"

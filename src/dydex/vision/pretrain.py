@@ -90,6 +90,8 @@ class PretrainConfig:
     """Show progress bars."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"PretrainConfig.seed must be >= 0, got {self.seed}")
         if not 16 <= self.resolution <= 256:
             raise ValueError(f"PretrainConfig.resolution must be in [16, 256] pixels, got {self.resolution}")
         for name in ("val_steps", "batch_size", "max_steps", "eval_every", "log_every", "torch_threads"):
@@ -328,6 +330,8 @@ class VisionEvalConfig:
     """Also write the table (markdown) here."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"VisionEvalConfig.seed must be >= 0, got {self.seed}")
         if self.steps < 1 or self.envs_per_object < 1:
             raise ValueError(
                 "VisionEvalConfig.steps and envs_per_object must be >= 1, "
