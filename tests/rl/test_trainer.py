@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from dydex.envs.config import EnvConfig, RandomizationConfig
@@ -146,3 +147,135 @@ def test_two_process_run_keeps_replicas_identical(tmp_path):
         assert torch.equal(a[k], b[k]), k
     # The ranks stepped different envs (different seeds), so their data differed.
     assert not torch.equal(torch.load(tmp_path / "obs0.pt"), torch.load(tmp_path / "obs1.pt"))
+
+
+def test_run_config_round_trips_and_resume_refuses_other_settings(tmp_path):
+    from dydex.rl.config import load_run_config, resume_changes
+
+    cfg = tiny(tmp_path, iterations=1, run_name="own", seed=3)
+    Trainer(cfg).train()
+    own = load_run_config(tmp_path / "own")
+    assert own == dataclasses.replace(cfg, resume=tmp_path / "own")  # every field, nested ones too
+    assert resume_changes(dataclasses.replace(own, iterations=4, torch_threads=2)) == {
+        "iterations": [1, 4],
+        "torch_threads": [1, 2],
+    }
+    other_env = dataclasses.replace(own, env=dataclasses.replace(own.env, num_envs=2))
+    with pytest.raises(ValueError, match=r"env.num_envs \(8 -> 2\)"):
+        Trainer(other_env)
+
+
+def test_sigterm_writes_a_checkpoint_and_the_bare_resume_goes_on_exactly(tmp_path, monkeypatch):
+    import signal
+
+    from dydex.rl.config import load_run_config
+    from dydex.rl.trainer import TrainingStopped
+
+    full = Trainer(tiny(tmp_path, iterations=3, run_name="full"))
+    full.train()
+    learn = Trainer.learn
+
+    def learn_then_signal(self, rollout):
+        out = learn(self, rollout)
+        if self.iteration == 1:  # during the second iteration
+            signal.raise_signal(signal.SIGTERM)
+        return out
+
+    monkeypatch.setattr(Trainer, "learn", learn_then_signal)
+    with pytest.raises(TrainingStopped, match="stopped by SIGTERM after iteration 2"):
+        Trainer(tiny(tmp_path, iterations=3, run_name="term", checkpoint_every=100)).train()
+    assert torch.load(tmp_path / "term" / "checkpoint.pt", weights_only=False)["iteration"] == 2
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is gone after the run
+    monkeypatch.setattr(Trainer, "learn", learn)
+    resumed = Trainer(load_run_config(tmp_path / "term"))
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+CLI_TINY = [
+    "--env.num-envs", "8", "--env.objects", "cube", "--env.num-threads", "1",
+    "--env.randomization.no-enabled", "--algo.hidden", "32", "32", "--algo.epochs", "2",
+    "--algo.minibatch-size", "64", "--algo.rollout-steps", "16", "--algo.lambda-reg", "0",
+    "--algo.lr", "0.001", "--torch-threads", "1", "--iterations", "30",
+]  # fmt: skip
+# Columns of progress.csv that depend on the wall clock, not on the computation.
+TIMED = ("perf/", "charts/wall_clock_s")
+
+
+def _deterministic_rows(run: Path) -> list[dict]:
+    rows = list(csv.DictReader((run / "progress.csv").open()))
+    return [{k: v for k, v in r.items() if not k.startswith(TIMED)} for r in rows]
+
+
+def _start(tmp_path: Path, name: str, *extra: str) -> subprocess.Popen:
+    args = ["train", "cpu", *CLI_TINY, "--log-dir", str(tmp_path), "--run-name", name, *extra]
+    return subprocess.Popen(
+        [sys.executable, "-m", "dydex.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=(tmp_path / f"{name}.err").open("w"),
+        env=os.environ | {"OMP_NUM_THREADS": "1"},
+    )
+
+
+def _wait_for_rows(proc: subprocess.Popen, run: Path, rows: int, timeout: float = 120.0) -> None:
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        path = run / "progress.csv"
+        if path.exists() and len(path.read_text().splitlines()) > rows:
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"{run}: no {rows} logged iterations while the run was alive")
+
+
+def test_bare_cli_resume_after_kill_9_and_sigterm_matches_the_uninterrupted_run(tmp_path):
+    import signal
+    import time
+
+    from dydex import cli
+
+    cli.main(["train", "cpu", *CLI_TINY, "--log-dir", str(tmp_path), "--run-name", "full"])
+    full = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)
+
+    killed = _start(tmp_path, "killed", "--checkpoint-every", "1")
+    _wait_for_rows(killed, tmp_path / "killed", 3)
+    killed.send_signal(signal.SIGKILL)
+    assert killed.wait(60) == -signal.SIGKILL
+    # SIGTERM: no periodic checkpoint before the end, so the one there was written on the signal.
+    termed = _start(tmp_path, "termed", "--checkpoint-every", "1000")
+    _wait_for_rows(termed, tmp_path / "termed", 3)
+    termed.send_signal(signal.SIGTERM)
+    assert termed.wait(60) == 128 + signal.SIGTERM
+    assert "stopped by SIGTERM after iteration" in (tmp_path / "termed.err").read_text()
+    for name in ("killed", "termed"):
+        run = tmp_path / name
+        stopped_at = torch.load(run / "checkpoint.pt", weights_only=False)["iteration"]
+        assert 1 <= stopped_at < 30, (name, stopped_at)
+        if name == "termed":
+            assert stopped_at == len(_deterministic_rows(run))  # every logged iteration was kept
+        done = subprocess.run(
+            [sys.executable, "-m", "dydex.cli", "train", "--resume", str(run)],
+            capture_output=True,
+            env=os.environ | {"OMP_NUM_THREADS": "1"},
+            timeout=240,
+        )
+        assert done.returncode == 0, done.stderr.decode()[-2000:]
+        resumed = torch.load(run / "checkpoint.pt", weights_only=False)
+        assert resumed["iteration"] == 30
+        for agent, state in full["agents"].items():
+            for k, v in state.items():
+                assert torch.equal(v, resumed["agents"][agent][k]), (name, agent, k)
+        assert _deterministic_rows(run) == _deterministic_rows(tmp_path / "full"), name
+
+    # A second signal does not wait for the iteration: the process ends on it at once.
+    twice = _start(tmp_path, "twice", "--checkpoint-every", "1000")
+    _wait_for_rows(twice, tmp_path / "twice", 2)
+    twice.send_signal(signal.SIGTERM)
+    err = tmp_path / "twice.err"
+    while "stopping after this iteration" not in err.read_text() and twice.poll() is None:
+        time.sleep(0.001)
+    twice.send_signal(signal.SIGTERM)
+    assert twice.wait(60) == -signal.SIGTERM

@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Any
+
+import tyro
 
 from dydex.envs.config import EnvConfig, RandomizationConfig
 
@@ -99,10 +105,11 @@ class TrainConfig:
     """The environment."""
     algo: MAPPOConfig = field(default_factory=MAPPOConfig)
     """The algorithm."""
-    profile: str = "custom"
-    """Name of the profile this config came from (recorded in the run name)."""
+    profile: Annotated[str, tyro.conf.Suppress] = "custom"
+    """Name of the profile this config came from (recorded in the run name; set by `dydex train
+    PROFILE`, not a flag)."""
     seed: int = 0
-    """Seed of the env, the networks' initialisation and the sampling."""
+    """Seed of the env, the networks' initialisation and the sampling (>= 0)."""
     iterations: int = 100
     """Training iterations (rollout + update)."""
     time_budget_s: float = 0.0
@@ -114,7 +121,11 @@ class TrainConfig:
     run_name: str = ""
     """Run directory name; empty: `{task}__{profile}__{seed}__{time}`."""
     resume: Path | None = None
-    """A run directory to continue from its last checkpoint."""
+    """A run directory to continue from its last checkpoint, with the run's own config.json:
+    `dydex train --resume RUN` needs no other flag. Of the other flags only the budget ones may
+    be given with it (--iterations, --time-budget-s, --checkpoint-every, --torch-threads,
+    --env.num-threads): they are applied and recorded in the run's config.json (under
+    "resumed"); any other is refused, since it would change what the run computes."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose networks and normalisers start this run (a warm start:
     fresh env, optimiser and counters)."""
@@ -126,13 +137,16 @@ class TrainConfig:
     """torch intra-op threads (0: torch's default)."""
 
     def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"TrainConfig.seed must be >= 0, got {self.seed}")
         if self.iterations < 0:
             raise ValueError(f"TrainConfig.iterations must be >= 0, got {self.iterations}")
         if self.checkpoint_every < 1:
             raise ValueError(f"TrainConfig.checkpoint_every must be >= 1, got {self.checkpoint_every}")
         if self.time_budget_s < 0:
             raise ValueError(f"TrainConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
-        if self.init_from is not None and not Path(self.init_from).is_file():
+        # A resumed run does not warm-start again: its init_from need not exist any more.
+        if self.init_from is not None and self.resume is None and not Path(self.init_from).is_file():
             raise ValueError(f"TrainConfig.init_from: no such checkpoint file {self.init_from}")
         if self.resume is not None and not (Path(self.resume) / "checkpoint.pt").exists():
             raise ValueError(f"TrainConfig.resume: no checkpoint.pt in {self.resume}")
@@ -171,3 +185,88 @@ PROFILES = {"paper": paper_profile, "cpu": cpu_profile}
 def with_overrides(cfg: TrainConfig, **changes) -> TrainConfig:
     """A copy of `cfg` with top-level fields replaced (validation re-runs)."""
     return dataclasses.replace(cfg, **changes)
+
+
+# ---------------------------------------------------------------------------- resuming a run
+
+RESUME_OVERRIDES = ("iterations", "time_budget_s", "checkpoint_every", "torch_threads", "env.num_threads")
+"""Fields a resumed run may change: how long it runs and how often it saves, and threads (the
+results do not depend on them). Every other field must be the run's own for an exact resume."""
+RESUME_IGNORED = ("resume", "run_name", "log_dir", "profile", "init_from", "init_agents")
+"""Fields a resumed run does not use: its directory is `resume`, it does not warm-start again."""
+RECORDED = ("world_size", "lambda_reg_effective", "resumed")
+"""Keys of config.json that the trainer adds beside the config's fields."""
+
+
+def _value(tp: Any, value: Any, owner: str) -> Any:
+    if dataclasses.is_dataclass(tp):
+        return from_jsonable(tp, value, owner)
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) is tuple:
+        return tuple(value)
+    if tp is Path or (typing.get_origin(tp) in (typing.Union, types.UnionType) and Path in args):
+        return None if value is None else Path(value)
+    return value
+
+
+def from_jsonable(cls: type, data: dict, owner: str = "") -> Any:
+    """The dataclass `cls` from its JSON form (`trainer._jsonable`): lists become tuples, strings
+    paths, nested dicts dataclasses; fields missing from `data` keep their defaults. A key that is
+    no field of `cls` raises ValueError (a config written by another version of dydex)."""
+    owner = owner or cls.__name__
+    if not isinstance(data, dict):
+        raise ValueError(f"{owner} must be a JSON object of {cls.__name__} fields, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(
+            f"{owner}: {unknown} are not {cls.__name__} fields (allowed: {', '.join(sorted(names))})"
+        )
+    return cls(**{k: _value(hints[k], v, f"{owner}.{k}") for k, v in data.items()})
+
+
+def load_run_config(run_dir: str | Path) -> TrainConfig:
+    """The config a run was started with (its config.json), set to resume the run."""
+    run_dir = Path(run_dir)
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"TrainConfig.resume: no config.json in {run_dir} (not a dydex run directory)"
+        )
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must hold a JSON object, got {type(data).__name__}")
+    fields = {k: v for k, v in data.items() if k not in RECORDED} | {"resume": str(run_dir)}
+    return from_jsonable(TrainConfig, fields, f"{path}")
+
+
+def _flat(cfg: Any, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            out |= _flat(value, f"{prefix}{f.name}.")
+        else:
+            out[f"{prefix}{f.name}"] = value
+    return out
+
+
+def resume_changes(cfg: TrainConfig) -> dict[str, list]:
+    """How `cfg` (with `resume` set) differs from the run's own config: {field: [run's, cfg's]},
+    only fields of RESUME_OVERRIDES. Raises ValueError naming any other field that differs."""
+    if cfg.resume is None:
+        raise ValueError("resume_changes needs a config with TrainConfig.resume set")
+    own, new = _flat(load_run_config(cfg.resume)), _flat(cfg)
+    changes = {k: [own[k], new[k]] for k in own if own[k] != new[k] and k not in RESUME_IGNORED}
+    refused = sorted(set(changes) - set(RESUME_OVERRIDES))
+    if refused:
+        shown = ", ".join(f"{k} ({changes[k][0]!r} -> {changes[k][1]!r})" for k in refused)
+        raise ValueError(
+            f"--resume {cfg.resume} continues the run with its own config.json; these settings differ from "
+            f"it: {shown}. Only {', '.join(RESUME_OVERRIDES)} may change on resume"
+        )
+    return changes

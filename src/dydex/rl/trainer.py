@@ -2,14 +2,16 @@
 atomic checkpoints, exact resume and optional torch.distributed data parallelism.
 
 Example:
-    dydex train --profile cpu --iterations 200
+    dydex train cpu --iterations 200
     dydex train --resume runs/handover__cpu__0__20261212-190000
-    torchrun --nproc-per-node 2 -m dydex.cli train --profile cpu   # gloo on CPU, nccl on GPU
+    torchrun --nproc-per-node 2 -m dydex.cli train cpu   # gloo on CPU, nccl on GPU
 
 A run directory `{task}__{profile}__{seed}__{time}` holds `config.json` (the resolved config),
 `progress.csv`, TensorBoard event files and `checkpoint.pt` (rewritten atomically: written to a
-temporary file, then renamed). `--resume` restores networks, optimisers, normalisers, the env's
-full state and every generator, so the next iteration is the one the killed run would have run.
+temporary file, then renamed). `--resume` takes the run's config.json and restores networks,
+optimisers, normalisers, the env's full state and every generator, so the next iteration is the
+one the killed run would have run. SIGTERM or Ctrl-C (SIGINT) stops a run after the iteration in
+progress and writes a checkpoint first; a second signal exits at once (the last checkpoint stays).
 """
 
 from __future__ import annotations
@@ -18,16 +20,20 @@ import csv
 import dataclasses
 import json
 import os
+import signal
+import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dydex.checkpoints import load, require_keys
 from dydex.envs.adapters import joint_observation, split_action
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
 from dydex.rl import distributed as dist
-from dydex.rl.config import TrainConfig
+from dydex.rl.config import TrainConfig, resume_changes
 from dydex.rl.mappo import Agent, AgentSpec, Batch, compute_advantages, update
 
 TASK = "handover"
@@ -52,12 +58,61 @@ def human_obs(state: torch.Tensor) -> torch.Tensor:
     return torch.cat([state[..., :16], state[..., _P_OBJ]], dim=-1)
 
 
+class TrainingStopped(Exception):
+    """A run stopped by SIGTERM or SIGINT after writing its checkpoint; `dydex train --resume
+    run_dir` continues it."""
+
+    def __init__(self, run_dir: Path, signum: int, iteration: int) -> None:
+        self.run_dir, self.signum, self.iteration = run_dir, signum, iteration
+        name = signal.Signals(signum).name
+        super().__init__(
+            f"stopped by {name} after iteration {iteration}; checkpoint written to "
+            f"{run_dir / 'checkpoint.pt'} (continue with: dydex train --resume {run_dir})"
+        )
+
+
+class _StopOnSignal:
+    """While active, SIGTERM and SIGINT set `signum` instead of killing the process, so the loop
+    can finish its iteration and write a checkpoint; a second signal exits at once. Signal handlers
+    exist in the main thread only: elsewhere this does nothing."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> _StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.signum is not None:  # the second one: the default action, which ends the process now
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self.signum = signum
+        print(
+            f"\n{signal.Signals(signum).name}: stopping after this iteration and writing a checkpoint "
+            "(send it again to exit at once)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+
 class Trainer:
     """One training run (one process of it, under torchrun)."""
 
     def __init__(self, cfg: TrainConfig) -> None:
         self.rank, self.world = dist.setup()
         self.cfg = cfg
+        # On resume: refuse any setting that is not the run's own, except the budget (see TrainConfig.resume).
+        self.resume_changes = resume_changes(cfg) if cfg.resume is not None else {}
         algo = cfg.algo
         if cfg.torch_threads:
             torch.set_num_threads(cfg.torch_threads)
@@ -72,7 +127,9 @@ class Trainer:
             specs = [AgentSpec("agent", obs_dim, 26, state_dim)]
         self.agents = {s.name: Agent(s, algo) for s in specs}
         if cfg.init_from is not None and cfg.resume is None:
-            saved = torch.load(cfg.init_from, weights_only=False)["agents"]
+            blob = load(cfg.init_from, "TrainConfig.init_from")
+            require_keys(blob, ("agents",), cfg.init_from, "TrainConfig.init_from")
+            saved = blob["agents"]
             if set(saved) != set(self.agents):
                 have, want = sorted(saved), sorted(self.agents)
                 raise ValueError(f"TrainConfig.init_from holds agents {have}, this run trains {want}")
@@ -111,7 +168,19 @@ class Trainer:
     def _make_run_dir(self) -> Path:
         cfg = self.cfg
         if cfg.resume is not None:
-            return Path(cfg.resume)
+            run_dir = Path(cfg.resume)
+            if self.rank == 0 and self.resume_changes:
+                # The budget changed on resume: config.json says what the run now is, and since when.
+                saved = json.loads((run_dir / "config.json").read_text())
+                resolved = _jsonable(cfg) | {
+                    k: saved[k] for k in ("world_size", "lambda_reg_effective") if k in saved
+                }
+                resolved["resume"] = saved.get("resume")
+                resolved["resumed"] = saved.get("resumed", []) + [{"changes": _jsonable(self.resume_changes)}]
+                tmp = run_dir / "config.json.tmp"
+                tmp.write_text(json.dumps(resolved, indent=2))
+                os.replace(tmp, run_dir / "config.json")
+            return run_dir
         name = cfg.run_name or f"{TASK}__{cfg.profile}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = Path(cfg.log_dir) / name
         if self.rank == 0:
@@ -265,6 +334,19 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
 
+    checkpoint_state_keys = (
+        "iteration",
+        "samples",
+        "elapsed",
+        "agents",
+        "optimizers",
+        "generator",
+        "torch_rng",
+        "env",
+        "obs",
+        "episode_return",
+    )
+
     def checkpoint_state(self) -> dict:
         return {
             "iteration": self.iteration,
@@ -289,7 +371,8 @@ class Trainer:
         return path
 
     def load(self, path: Path) -> None:
-        ckpt = torch.load(path, weights_only=False)
+        ckpt = load(path, "TrainConfig.resume: checkpoint")
+        require_keys(ckpt, tuple(self.checkpoint_state_keys), path, "TrainConfig.resume: checkpoint")
         for a, ag in self.agents.items():
             ag.load_state_dict(ckpt["agents"][a])
             ag.optimizer.load_state_dict(ckpt["optimizers"][a])
@@ -303,7 +386,24 @@ class Trainer:
     # ------------------------------------------------------------------ loop
 
     def train(self) -> Path:
-        """Run until `iterations` (or the time budget) and return the run directory."""
+        """Run until `iterations` (or the time budget) and return the run directory.
+
+        Raises TrainingStopped after writing the checkpoint when SIGTERM or SIGINT stopped the run.
+        """
+        with _StopOnSignal() as stop:
+            self._loop(stop)
+        if stop.signum is not None:
+            raise TrainingStopped(self.run_dir, stop.signum, self.iteration)
+        return self.run_dir
+
+    def _stop_requested(self, stop: _StopOnSignal) -> bool:
+        """Whether any rank got a stop signal (all ranks stop after the same iteration)."""
+        asked = stop.signum is not None
+        if self.world > 1:
+            asked = bool(dist.allreduce_sum(torch.tensor([float(asked)])).item() > 0)
+        return asked
+
+    def _loop(self, stop: _StopOnSignal) -> None:
         from tqdm import tqdm
 
         cfg = self.cfg
@@ -347,15 +447,17 @@ class Trainer:
                 hit=f"{metrics['charts/hit_rate']:.2f}",
             )
             out_of_time = cfg.time_budget_s > 0 and self.elapsed >= cfg.time_budget_s
+            stopping = self._stop_requested(stop)
             if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.iterations or out_of_time:
                 self.save()
-            if out_of_time:
+            if out_of_time or stopping:
+                if stopping and stop.signum is None:  # another rank was signalled: stop with it
+                    stop.signum = signal.SIGTERM
                 break
         bar.close()
         if logger is not None:
             logger.close()
         self.save()
-        return self.run_dir
 
 
 class _Logger:
