@@ -3,14 +3,23 @@
 dydex demo                                   # the committed RGB policy: table, MP4, frame strip
 dydex view --object cube --out out/view.png
 dydex demos record --source scripted --episodes 180 --out out/demos.h5
+dydex demos info out/demos.h5
 dydex bc train --data out/demos.h5 --out out/bc
-dydex train --profile cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]
+dydex train cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]   # or: train paper
+dydex train --resume runs/RUN                # continue a run exactly, with its own config.json
 dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
+
+An error in what a command was given (a bad object file, a missing or damaged file, a value out
+of range) prints one line and exits with status 2; `dydex --debug ...` (or DYDEX_DEBUG=1) shows
+the traceback instead.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import traceback
 from collections.abc import Callable
 from typing import Annotated, Union
 
@@ -84,38 +93,120 @@ def _group(name: str) -> Callable:
     return constructor
 
 
-def _train(argv: list[str]) -> None:
-    """`dydex train --profile NAME [overrides]`: the profile sets the defaults, flags override them."""
+PROFILE_HELP = {
+    "cpu": "2-core laptop sizes (64 envs, 256-256-128, 20000 iterations); docs/results.md",
+    "paper": "the paper's hyperparameters (512 envs, 3x512, minibatch 4096, 10000 iterations)",
+}
+DESCRIPTION = (
+    "dydex: a humanoid's two hands throw and catch, learned with multi-agent RL. An error in what a "
+    "command was given prints one line and exits with status 2; --debug (before or after the "
+    "subcommand) or DYDEX_DEBUG=1 shows its traceback."
+)
+USER_ERRORS = (ValueError, OSError)
+"""What a user's input causes (bad values, files missing, unreadable or malformed): one line, exit 2."""
+
+
+def _train_constructor(argv: list[str]) -> Callable:
+    """The tyro constructor of `dydex train`: a profile subcommand (`cpu`, `paper`) whose fields
+    are the defaults the flags override; with `--resume RUN`, the run's own config.json instead."""
+    from dydex.rl.config import PROFILES, TrainConfig, load_run_config
+
+    run = _flag_value(argv, "--resume")
+    if run is not None:
+        if argv and argv[0] in PROFILES:
+            raise ValueError(
+                f"--resume {run} continues the run with its own config.json; "
+                f"leave out the profile {argv[0]!r}"
+            )
+        default = load_run_config(run)
+
+        def resume(config=default):
+            return config
+
+        # Set here, not written in the signature: postponed annotations could not see the local names.
+        resume.__annotations__ = {"config": Annotated[TrainConfig, tyro.conf.arg(name="")]}
+
+        resume.__doc__ = f"Continue the run {run} with its config.json (flags: the budget only)."
+        return resume
+    profiles = tyro.extras.subcommand_type_from_defaults(
+        {name: PROFILES[name]() for name in PROFILE_HELP}, PROFILE_HELP
+    )
+
+    def train(config):
+        return config
+
+    train.__annotations__ = {"config": tyro.conf.OmitSubcommandPrefixes[profiles]}
+
+    train.__doc__ = (
+        "Train the policy pair: `dydex train cpu|paper [overrides]`; `dydex train --resume RUN` "
+        "continues a run exactly with its own config.json (only budget flags may be added there: "
+        "--iterations, --time-budget-s, --checkpoint-every, --torch-threads, --env.num-threads; "
+        "they are applied and recorded in config.json, any other flag is refused)."
+    )
+    return train
+
+
+def _flag_value(argv: list[str], flag: str) -> str | None:
+    """The value of `flag VALUE` or `flag=VALUE` in argv, None if absent."""
+    for i, arg in enumerate(argv):
+        if arg == flag and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(flag + "="):
+            return arg.split("=", 1)[1]
+    return None
+
+
+def _run(argv: list[str]) -> None:
     from dydex.rl.config import PROFILES, TrainConfig
-    from dydex.rl.trainer import train
 
-    profile = "cpu"
-    rest = list(argv)
-    if "--profile" in rest:
-        i = rest.index("--profile")
-        if i + 1 >= len(rest) or rest[i + 1] not in PROFILES:
-            raise SystemExit(f"--profile must be one of {sorted(PROFILES)}")
-        profile = rest[i + 1]
-        del rest[i : i + 2]
-    cfg = tyro.cli(TrainConfig, default=PROFILES[profile](), args=rest, prog="dydex train")
-    print(train(cfg))
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Entry point of the `dydex` console script."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] == "train":
-        _train(argv[1:])
-        return
     tree: dict = {name: cls for name, (cls, _) in COMMANDS.items() if " " not in name}
+    is_train = bool(argv) and argv[0] == "train"
+    if is_train and len(argv) > 2 and argv[1] == "--profile" and argv[2] in PROFILES:
+        argv = ["train", argv[2], *argv[3:]]  # the older form `train --profile NAME`
+    tree["train"] = _train_constructor(argv[1:] if is_train else [])
     tree |= {name: _group(name) for name in GROUPS}
-    cfg = tyro.extras.subcommand_cli_from_dict(tree, args=argv)
+    cfg = tyro.extras.subcommand_cli_from_dict(tree, args=argv, prog="dydex", description=DESCRIPTION)
+    if isinstance(cfg, TrainConfig):
+        from dydex.rl.trainer import train
+
+        print(train(cfg))
+        return
     for cls, fn in COMMANDS.values():
         if type(cfg) is cls:
             result = fn(cfg)
             if result is not None:
                 print(result)
             return
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the `dydex` console script."""
+    from dydex.rl.trainer import TrainingStopped
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv or os.environ.get("DYDEX_DEBUG", "") not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
+    words = [a for a in argv[: 2 if argv and argv[0] in GROUPS else 1] if not a.startswith("-")]
+    command = " ".join(["dydex", *words])
+    try:
+        _run(argv)
+    except TrainingStopped as stopped:
+        print(f"{command}: {stopped}", file=sys.stderr)
+        raise SystemExit(128 + stopped.signum) from None
+    except BrokenPipeError:  # the output went to a pipe that closed (`dydex ... | head`)
+        raise SystemExit(1) from None
+    except USER_ERRORS as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"{command}: error: {_one_line(exc)} (--debug for the traceback)", file=sys.stderr)
+        raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        print(f"{command}: interrupted", file=sys.stderr)
+        raise SystemExit(128 + signal.SIGINT) from None
 
 
 if __name__ == "__main__":

@@ -26,8 +26,10 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import tyro
 
 SCHEMA = "dydex-demos"
 SCHEMA_VERSION = 1
@@ -273,8 +275,8 @@ class DemoDataset:
 class DemosInfoConfig:
     """Summarise a demonstration file: episodes and steps per object and source, outcomes, sizes."""
 
-    path: Path
-    """The HDF5 file."""
+    path: Annotated[Path, tyro.conf.Positional]
+    """The HDF5 file (`dydex demos info FILE`)."""
 
 
 def info(cfg: DemosInfoConfig) -> str:
