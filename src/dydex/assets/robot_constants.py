@@ -102,10 +102,10 @@ PALM_OFFSET_Z = 0.012  # gap between the wrist joint and the palm's proximal edg
 FINGER_RADIUS = 0.0085
 # name: (medial-lateral offset as a fraction of the palm half width, proximal length, distal length)
 FINGERS = {
-    "index": (0.68, 0.044, 0.034),
-    "middle": (0.23, 0.048, 0.037),
-    "ring": (-0.23, 0.045, 0.034),
-    "little": (-0.68, 0.036, 0.028),
+    "index": (0.68, 0.050, 0.040),
+    "middle": (0.23, 0.054, 0.043),
+    "ring": (-0.23, 0.051, 0.040),
+    "little": (-0.68, 0.041, 0.033),
 }
 THUMB_BASE = (0.008, 0.040, -0.030)  # in the hand frame, lateral component signed per side
 THUMB_REST_ANGLE = 55 * DEG  # angle between the resting thumb and the finger direction

@@ -253,6 +253,10 @@ class EvalConfig:
 
     checkpoint: Path = Path("checkpoints/mappo_cpu_geometric")
     """A run directory (its checkpoint.pt) or a checkpoint file, with the run's config.json beside it."""
+    experts: bool = False
+    """Evaluate the privileged expert pair (`dydex.experts`: the scripted thrower and the scripted
+    catcher, reading the true state) in the default env instead of a checkpoint: the ceiling a
+    learned pair is measured against. With --scripted-baseline, the still-catcher row beside it."""
     objects: str = "train"
     """"train", "unseen", "all", catalogue names (comma-separated) or a user object file (.yaml/.json)."""
     episodes: int = 1000
@@ -312,6 +316,12 @@ def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, np.ndarray]:
     per_object = min(cfg.envs_per_object, cfg.episodes)
     per_env = episode_budgets(cfg.episodes, cfg.envs_per_object, len(names))
     overrides = {"feature_source": cfg.feature_source} if cfg.feature_source else {}
+    if cfg.experts:
+        rand = RandomizationConfig(enabled=cfg.randomization)
+        env_cfg = EnvConfig(
+            num_envs=per_object * len(names), objects=cfg.objects, randomization=rand, **overrides
+        )
+        return HandoverEnv(env_cfg, seed=cfg.seed), per_env
     env_cfg = run_env_config(
         cfg.checkpoint,
         num_envs=per_object * len(names),
@@ -350,7 +360,7 @@ def _randomization(run_env: dict) -> dict:
 
 def evaluate(cfg: EvalConfig) -> dict:
     """Run the evaluation, write eval.md / eval.csv / eval.json (and videos); return the result."""
-    file = checkpoint_file(cfg.checkpoint)
+    file = None if cfg.experts else checkpoint_file(cfg.checkpoint)
     env, per_env = make_eval_env(cfg)
     names = [o.name for o in env.objects]
     human = None
@@ -365,11 +375,15 @@ def evaluate(cfg: EvalConfig) -> dict:
         picks = np.linspace(0, len(names) - 1, min(cfg.video_envs, len(names))).round().astype(int)
         film = [int(k) for k in dict.fromkeys(picks.tolist())]
         film += [i for i in range(env.num_envs) if i not in film][: cfg.video_envs - len(film)]
-    policy = rollout(
-        env, PolicyPair(file, env), per_env, cfg.seed, human, film, cfg.video_height, cfg.progress
-    )
+    if cfg.experts:
+        from dydex.experts import ExpertPair
+
+        pair = ExpertPair(env, seed=cfg.seed)
+    else:
+        pair = PolicyPair(file, env)
+    policy = rollout(env, pair, per_env, cfg.seed, human, film, cfg.video_height, cfg.progress)
     result = {
-        "checkpoint": str(file),
+        "checkpoint": "experts" if cfg.experts else str(file),
         "objects": cfg.objects,
         "episodes_per_object": cfg.episodes,
         "seed": cfg.seed,
@@ -439,7 +453,8 @@ def markdown(result: dict) -> str:
         lines += failures(scripted, ", scripted")
     if "human" in table["average"]:
         lines += ["", "Human-likeness of the throws (means per object):", "", *head("avg.")]
-        for source, label in (("table", "policy"), ("scripted", "scripted")):
+        own = "experts" if result.get("checkpoint") == "experts" else "policy"
+        for source, label in (("table", own), ("scripted", "scripted")):
             if source not in result:
                 continue
             for k in HUMAN_KEYS:

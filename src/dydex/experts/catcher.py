@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from dydex.assets.robot import AGENT_SIDES, grip_targets
-from dydex.demos.kinematics import axis_angle_matrix, rotation_error
+from dydex.demos.kinematics import rotation_error
 from dydex.demos.trajectory import GRAVITY, eval_quintic, quintic
 from dydex.envs.handover import ACTION_DIM, HandoverEnv
 from dydex.envs.privileged import PrivilegedState
@@ -50,17 +50,15 @@ class ScriptedCatcherConfig:
     """Height of the object's centre at the planned meeting, relative to p_target's z."""
     give: tuple[float, float, float] = (0.55, 0.55, 0.5)
     """Palm velocity at the meeting as a fraction of the object's, per world axis (x, y, z)."""
+    landing: tuple[float, float] = (0.0, 0.0)
+    """Metres, palm frame: where on the palm the object's centre is aimed, from the point it
+    rests on in the grasp keyframe, (toward the thumb side, toward the fingertips)."""
     close_lead: float = 0.05
     """The fingers start to close this long before the predicted contact (or at contact)."""
     brake_time: float = 0.15
     """Seconds from first contact to rest."""
     brake_travel: float = 0.3
     """Palm travel while braking, as a fraction of v T (its speed at contact times brake_time)."""
-    hold_tilt: tuple[float, float] = (0.0, 0.0)
-    """Radians: from the first contact the palm turns by these angles about the world x (forward)
-    and y (left) axes, so that a held object rests against the medial side of the palm and its
-    heel instead of sliding out through the thumb-index gap (the ready palm slopes down toward
-    the thumb and the fingertips)."""
     grip: tuple[float, float, float, float, float, float] | None = None
     """Hand joint targets after the grip closes, radians (thumb yaw, thumb pitch, index, middle,
     ring, little); None: the thrower's grasp targets (`assets.robot.grip_targets`)."""
@@ -99,11 +97,13 @@ class ScriptedCatcherConfig:
             raise ValueError(f"ScriptedCatcherConfig.give must be 3 fractions in [0, 1.5], got {self.give}")
 
 
-def crossing(p: np.ndarray, v: np.ndarray, z: np.ndarray, g: float = GRAVITY) -> tuple[np.ndarray, np.ndarray]:
+def crossing(
+    p: np.ndarray, v: np.ndarray, z: np.ndarray, g: float = GRAVITY
+) -> tuple[np.ndarray, np.ndarray]:
     """When and where a free point launched from `p` with `v` crosses height `z` on the way down.
 
     Solves z = p_z + v_z t - g t^2 / 2 for its later root. Where the point never reaches `z`
-    (it is below its apex at `z`... never that high), t is NaN.
+    (its apex is below `z`), t is NaN.
     Shapes: p, v (n, 3); z (n,) -> t (n,) seconds, point (n, 3) metres.
     """
     disc = v[:, 2] ** 2 + 2.0 * g * (p[:, 2] - z)
@@ -142,13 +142,19 @@ class ScriptedCatcher:
         lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
         self.open_hand = env.hold_action()["catcher"][0, ARM_DOF:]
         targets = grip_targets(AGENT_SIDES["catcher"])
-        grip = np.array([targets[a] for a in side.hand_actuators]) if self.cfg.grip is None else np.array(self.cfg.grip)
+        grip = (
+            np.array([targets[a] for a in side.hand_actuators])
+            if self.cfg.grip is None
+            else np.array(self.cfg.grip)
+        )
         self.closed_hand = np.clip(2.0 * (grip - lo) / (hi - lo) - 1.0, -1.0, 1.0)
         n = env.num_envs
         # The object's centre over the palm site when it rests there, palm frame (per env's object).
         self.offset = np.zeros((n, 3))
         for k, g in enumerate(env._groups):
             self.offset[g.env_ids] = env._palm_grasp[k][0]
+        # Palm frame: x the normal, y across the palm (the thumb's side), z toward the wrist.
+        self.aim = self.offset + np.array([0.0, self.cfg.landing[0], -self.cfg.landing[1]])
         self.phase = np.zeros(n, dtype=np.int64)
         self.free_steps = np.zeros(n, dtype=np.int64)
         self.closing = np.zeros(n, dtype=bool)
@@ -261,14 +267,16 @@ class ScriptedCatcher:
         ]
         self.predicted[rows] = meet
         v_meet = v_obj + np.array([0.0, 0.0, -GRAVITY]) * t[:, None]
-        offset_world = np.einsum("nij,nj->ni", rot[rows], self.offset[rows])
+        offset_world = np.einsum("nij,nj->ni", rot[rows], self.aim[rows])
         palm_goal = meet - offset_world
         reach = palm_goal - self.p_ready[rows]
         far = np.linalg.norm(reach, axis=1, keepdims=True)
         palm_goal = self.p_ready[rows] + reach * np.minimum(1.0, cfg.max_reach / np.maximum(far, 1e-9))
         palm_vel = v_meet * np.asarray(cfg.give)
         T = np.maximum(t, cfg.min_plan_time)
-        coeffs = quintic(pos[rows], vel[rows], self.acc[rows], palm_goal, palm_vel, np.zeros_like(palm_vel), T)
+        coeffs = quintic(
+            pos[rows], vel[rows], self.acc[rows], palm_goal, palm_vel, np.zeros_like(palm_vel), T
+        )
         step = np.minimum(dt, T)
         p_next, _, a_next = eval_quintic(coeffs, step)
         self.acc[rows] = a_next
@@ -285,10 +293,6 @@ class ScriptedCatcher:
         self.brake_plan[:, ids] = quintic(pos[ids], v0, zeros, goal, zeros, zeros, cfg.brake_time)
         self.brake_start[ids] = step[ids]
         self.p_ready[ids] = goal  # where the palm holds after the brake
-        ax, ay = cfg.hold_tilt
-        if ax or ay:
-            tilt = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), ay) @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), ax)
-            self.R_ready[ids] = tilt @ self.R_ready[ids]
         self.phase[ids] = BRAKE
 
 
