@@ -80,6 +80,9 @@ def test_checkpoint_folder_and_errors(tiny_demos, tmp_path):
     a, b = load_human_policy(path), load_human_policy(path.parent)
     x = torch.zeros(2, OBS_DIM)
     torch.testing.assert_close(a(x), b(x))
+    path.write_bytes(path.read_bytes()[:100])  # truncated: the error names the file
+    with pytest.raises(ValueError, match=f"human policy {path} is not a readable torch checkpoint"):
+        load_human_policy(path)
     with pytest.raises(ValueError, match="val_fraction"):
         BCTrainConfig(val_fraction=1.0)
     with pytest.raises(ValueError, match="hidden"):

@@ -94,6 +94,9 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
         assert torch.equal(model(images), loaded(images))
         assert torch.equal(model.predict_labels(images), loaded.predict_labels(images))
     assert (tmp_path / "enc.pt.json").exists()
+    path.write_bytes(b"\x9c" * 64)
+    with pytest.raises(ValueError, match=f"encoder checkpoint {path} is not a readable torch checkpoint"):
+        load_encoder(path)
 
 
 def test_default_size_and_flops():

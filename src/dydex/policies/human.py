@@ -247,7 +247,9 @@ def load_human_policy(path: str | Path) -> HumanPolicy:
     policy = HumanPolicy(
         HumanPolicyConfig(hidden=tuple(p["hidden"]), activation=p["activation"], min_std=p["min_std"])
     )
-    policy.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    from dydex.checkpoints import load
+
+    policy.load_state_dict(load(path, "human policy", weights_only=True, map_location="cpu"))
     policy.eval()
     return policy
 

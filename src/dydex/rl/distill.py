@@ -244,7 +244,9 @@ class Distiller:
         os.replace(tmp, self.out / "checkpoint.pt")
 
     def _load(self) -> None:
-        ckpt = torch.load(self.out / "checkpoint.pt", weights_only=False)
+        from dydex.checkpoints import load
+
+        ckpt = load(self.out / "checkpoint.pt", "distillation checkpoint")
         for a in AGENTS:
             self.student[a].load_state_dict(ckpt["agents"][a])
             self.optimizers[a].load_state_dict(ckpt["optimizers"][a])

@@ -291,7 +291,10 @@ def save_encoder(path: Path, model: VisionEncoder, meta: dict[str, Any] | None =
 
 def load_encoder(path: Path, device: str = "cpu") -> tuple[VisionEncoder, dict[str, Any]]:
     """Read a checkpoint written by `save_encoder`. Returns (model in eval mode, its metadata)."""
-    blob = torch.load(Path(path), map_location=device, weights_only=True)
+    from dydex.checkpoints import load, require_keys
+
+    blob = load(Path(path), "encoder checkpoint", weights_only=True, map_location=device)
+    require_keys(blob, ("info", "state_dict"), path, "encoder checkpoint")
     info = json.loads(blob["info"])
     if info.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: checkpoint version {info.get('version')}, expected {CHECKPOINT_VERSION}")
