@@ -102,7 +102,9 @@ class SceneConfig:
         if self.solver_iterations < 1:
             raise ValueError(f"SceneConfig.solver_iterations must be >= 1, got {self.solver_iterations}")
         if not 0.0 <= self.object_restitution < 1.0:
-            raise ValueError(f"SceneConfig.object_restitution must be in [0, 1), got {self.object_restitution}")
+            raise ValueError(
+                f"SceneConfig.object_restitution must be in [0, 1), got {self.object_restitution}"
+            )
         if self.object_condim not in (1, 3, 4, 6):
             raise ValueError(f"SceneConfig.object_condim must be one of 1, 3, 4, 6, got {self.object_condim}")
         for name in ("object_torsional_friction", "object_rolling_friction", "hand_friction"):
