@@ -82,9 +82,9 @@ class SceneConfig:
     object_condim: int = 6
     """Contact dimensionality of the object's contacts: 6 adds torsional and rolling friction, so a
     caught object neither spins nor rolls off a flat palm (3: sliding friction only)."""
-    object_torsional_friction: float = 0.05
+    object_torsional_friction: float = 0.1
     """Torsional friction coefficient of the object's contacts, metres (used with condim >= 4)."""
-    object_rolling_friction: float = 0.01
+    object_rolling_friction: float = 0.03
     """Rolling friction coefficient of the object's contacts, metres (used with condim 6)."""
     object_restitution: float = OBJECT_RESTITUTION
     """Nominal coefficient of restitution of the object's contacts (randomisation, when on, sets
