@@ -42,8 +42,8 @@ def grip_action(env: HandoverEnv) -> np.ndarray:
 
     from dydex.assets.robot import AGENT_SIDES, grip_targets
 
-    idx = env._idx["catcher"]
-    model = env._groups[0].sim.model
+    idx = env.indices["catcher"]
+    model = env.groups[0].sim.model
     lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, int(i)) for i in idx.actuators[idx.hand]]
     targets = grip_targets(AGENT_SIDES["catcher"])

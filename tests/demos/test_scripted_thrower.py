@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dydex.demos.episodes import STATE_P_OBJ, STATE_V_OBJ, Episode
+from dydex.demos.episodes import Episode
 from dydex.demos.evaluate import make_env, throw_distances
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 
@@ -23,7 +23,7 @@ def plan(env, seed, **kw):
 def test_plan_phases_and_release_kinematics(env):
     th = plan(env, seed=3, rehearsals=0)
     q = th.q_plan[0]
-    q0 = env._gather("qpos")[0, th.arm_qpos]
+    q0 = env.gather("qpos")[0, th.arm_qpos]
     np.testing.assert_allclose(q[0], q0)  # rests in the grasp pose first
     k_r, k_p = th.release_step[0], th.plateau_step[0]
     assert k_r - k_p == th.cfg.release_plateau
@@ -35,7 +35,7 @@ def test_plan_phases_and_release_kinematics(env):
     assert np.abs(np.diff(q, axis=0)).max() <= np.abs(th.release_qvel[0]).max() * th.dt * 1.05
     # J(q_r) qdot_r = [v_b; 0]: the hand point leaves at the launch velocity, the hand not turning
     kin = th._kin[0]
-    kin.set_state(env._groups[0].sim.qpos[0].copy())
+    kin.set_state(env.groups[0].sim.qpos[0].copy())
     hand_pos, R = kin.hand_frame()
     r_hand = R.T @ (kin.data.xpos[th.obj_body] - hand_pos)
     J = kin.jacobian(q[k_r], r_hand)
@@ -75,8 +75,8 @@ def test_a_rehearsed_throw_passes_through_the_target_as_rehearsed(env):
         if end is None:
             end = th.release_step[0] + int(np.ceil(th.flight_time[0] / th.dt)) + 8
         state = env.state()[0]
-        p_obj.append(state[STATE_P_OBJ].copy())
-        v_obj.append(state[STATE_V_OBJ].copy())
+        p_obj.append(state[env.layout.state["p_obj"]].copy())
+        v_obj.append(state[env.layout.state["v_obj"]].copy())
         hit.append(bool(env.hit[0]))
         obs, _, term, trunc, info = env.step({"thrower": action, "catcher": env.hold_action()["catcher"]})
         assert not info["done"][0], {k: v for k, v in info["failures"].items() if v}

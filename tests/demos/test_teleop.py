@@ -37,7 +37,7 @@ def test_scripted_device_moves_the_arm_as_commanded(env):
     for _ in range(STEPS):
         obs, *_ = env.step({"thrower": thrower(env, obs), "catcher": env.hold_action()["catcher"]})
     dq = obs["thrower"][0, :13] - q0
-    vmax = env._idx["thrower"].ctrl_hi[ELBOW]
+    vmax = env.indices["thrower"].ctrl_hi[ELBOW]
     assert vmax == pytest.approx(10.0)
     assert dq[ELBOW] == pytest.approx(0.1 * vmax * STEPS * env.step_dt, rel=0.08)
     others = np.delete(dq[:7], ELBOW)

@@ -66,7 +66,7 @@ def test_diverged_simulation_is_reported_not_propagated() -> None:
     """A simulation driven to NaN ends its episode unrewarded and counted; nothing non-finite leaks out."""
     env = HandoverEnv(EnvConfig(num_envs=2, objects="cube", num_threads=1), seed=0)
     env.reset(seed=0)
-    sim = env._groups[0].sim  # the only object batch; the env exposes no public handle to its physics
+    sim = env.groups[0].sim  # the only object batch
     sim.qvel[0] = np.nan  # MuJoCo flags the bad state and resets this simulation inside mj_step
     hold = {a: np.zeros((2, 13)) for a in env.possible_agents}
     obs, rewards, terminated, truncated, info = env.step(hold)

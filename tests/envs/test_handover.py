@@ -79,15 +79,15 @@ def _only(masks, name):
 
 
 def _set_object(env, pos):
-    for g in env._groups:
-        adr = env._obj_qpos
+    for g in env.groups:
+        adr = env.object_indices.qpos
         g.sim.qpos[:, adr : adr + 3] = pos
         g.sim.qvel[:] = 0.0
         g.sim.forward()
 
 
 def _set_joints(env, values):
-    for g in env._groups:
+    for g in env.groups:
         model = g.scene.model
         for joint, value in values.items():
             g.sim.qpos[:, model.jnt_qposadr[model.joint(joint).id]] = value
@@ -148,26 +148,26 @@ def test_randomized_parameters_stay_in_range():
     cfg = RandomizationConfig()
     env = make(num_envs=8, randomization=cfg)
     env.reset(seed=3)
-    g = env._groups[0]
+    g = env.groups[0]
     model = g.scene.model
     obj_body, obj_geom = model.body("object").id, model.geom("object_geom").id
-    mass = g.sim.batch.expanded("body_mass")[:, obj_body]
+    mass = g.sim.expanded("body_mass")[:, obj_body]
     assert np.all((mass >= 0.3) & (mass <= 0.5)) and np.unique(mass).size == 8
-    rgba = g.sim.batch.expanded("geom_rgba")[:, obj_geom]
+    rgba = g.sim.expanded("geom_rgba")[:, obj_geom]
     assert np.all((rgba[:, :3] >= 0) & (rgba[:, :3] <= 1))
     act = model.actuator("right_index").id
-    kp = g.sim.batch.expanded("actuator_gainprm")[:, act, 0] / model.actuator_gainprm[act, 0]
+    kp = g.sim.expanded("actuator_gainprm")[:, act, 0] / model.actuator_gainprm[act, 0]
     assert np.all((kp >= 0.75) & (kp <= 1.5))
     act = model.actuator("left_elbow").id
-    kv = g.sim.batch.expanded("actuator_gainprm")[:, act, 0] / model.actuator_gainprm[act, 0]
+    kv = g.sim.expanded("actuator_gainprm")[:, act, 0] / model.actuator_gainprm[act, 0]
     assert np.all((kv >= 0.75) & (kv <= 1.5))
-    friction = g.sim.batch.expanded("geom_friction")[:, obj_geom, 0] - model.geom_friction[obj_geom, 0]
+    friction = g.sim.expanded("geom_friction")[:, obj_geom, 0] - model.geom_friction[obj_geom, 0]
     assert np.all(np.abs(friction) <= 0.04)
     assert np.all(np.abs(env.obs_bias["catcher"]) < 0.01)
     # Each term switches off on its own.
     env = make(num_envs=2, randomization=dataclasses.replace(cfg, object_mass=False))
     env.reset(seed=3)
-    assert env._groups[0].sim.batch.expanded("body_mass") is None
+    assert env.groups[0].sim.expanded("body_mass") is None
 
 
 def test_invalid_config_names_the_field():
@@ -248,7 +248,7 @@ def test_privileged_observations_carry_the_geometric_features():
     env.reset(seed=0)
     for _ in range(3):
         env.step(env.hold_action())
-    own, privileged = env._obs, env.privileged_observations()
+    own, privileged = env.last_obs, env.privileged_observations()
     exact = env.geometric_features(env)
     assert np.abs(exact).sum() > 0
     np.testing.assert_array_equal(own["thrower"][:, 16:], 0.0)  # the "none" source: f = 0
@@ -260,7 +260,9 @@ def test_privileged_observations_carry_the_geometric_features():
     geometric = HandoverEnv(dataclasses.replace(cfg, feature_source="geometric"), seed=0)
     geometric.reset(seed=0)
     assert geometric.geometric_history is None
-    np.testing.assert_array_equal(geometric.privileged_observations()["catcher"], geometric._obs["catcher"])
+    np.testing.assert_array_equal(
+        geometric.privileged_observations()["catcher"], geometric.last_obs["catcher"]
+    )
 
 
 def test_catch_start_puts_the_object_at_rest_in_the_catchers_palm():
@@ -290,22 +292,22 @@ def test_catch_start_puts_the_object_at_rest_in_the_catchers_palm():
 def test_action_filter_low_passes_the_arm_targets_only():
     env = make(num_envs=2, randomization=NO_DR, action_filter=(1.0, 0.5))
     env.reset(seed=0)
-    idx = env._idx["catcher"]
+    idx = env.indices["catcher"]
     hi = idx.ctrl_hi[idx.arm]
     action = {a: np.zeros((2, 13)) for a in AGENTS}
     action["catcher"][:, :7] = 0.8
     action["catcher"][:, 7:] = 0.4
     expected_hand = idx.ctrl_lo[idx.hand] + 1.4 * 0.5 * (idx.ctrl_hi[idx.hand] - idx.ctrl_lo[idx.hand])
     for cmd in (0.4, 0.6):  # 0.5 * 0.8, then 0.5 * 0.8 + 0.5 * 0.4
-        ctrl = env._actions_to_ctrl(action)
+        ctrl = env.actions_to_ctrl(action)
         np.testing.assert_allclose(ctrl[:, idx.actuators[idx.arm]], np.tile(cmd * hi, (2, 1)))
         np.testing.assert_allclose(ctrl[:, idx.actuators[idx.hand]], np.tile(expected_hand, (2, 1)))
     env._reset_idx(np.array([1]))
     np.testing.assert_allclose(env.arm_command["catcher"][1], 0.0)
     np.testing.assert_allclose(env.arm_command["catcher"][0], 0.6)
-    thrower = env._idx["thrower"]
+    thrower = env.indices["thrower"]
     action["thrower"][:, :7] = -0.5  # the thrower's weight is 1: its targets pass unfiltered
-    ctrl = env._actions_to_ctrl(action)
+    ctrl = env.actions_to_ctrl(action)
     np.testing.assert_allclose(
         ctrl[:, thrower.actuators[thrower.arm]], np.tile(-0.5 * thrower.ctrl_hi[thrower.arm], (2, 1))
     )

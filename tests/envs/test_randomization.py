@@ -14,7 +14,7 @@ def _drawn_masses(objects, n=64, **randomization) -> np.ndarray:
             num_envs=1, objects=objects, num_threads=1, randomization=RandomizationConfig(**randomization)
         )
     )
-    group = env._groups[0]
+    group = env.groups[0]
     masses = group.dr.apply(np.zeros(n, dtype=np.int64), np.random.default_rng(0))["object_mass"]
     body = group.scene.model.body(group.scene.object_body).id
     assert group.sim.expand("body_mass")[0, body] == masses[-1]  # what the sim holds is what was drawn

@@ -93,11 +93,12 @@ def test_checkpoint_folder_and_errors(tiny_demos, tmp_path):
 def test_thrower_fn_builds_o_star_from_the_observation_and_the_object_position():
     from types import SimpleNamespace
 
+    from dydex.envs.layout import DEFAULT_LAYOUT
     from dydex.policies.human import human_thrower_fn
 
     policy = HumanPolicy()
     rng = np.random.default_rng(1)
     obs = {"thrower": rng.normal(size=(3, 24))}  # q_throw 13, p_target 3, f 8
-    env = SimpleNamespace(object_pos=rng.normal(size=(3, 3)))
+    env = SimpleNamespace(object_pos=rng.normal(size=(3, 3)), layout=DEFAULT_LAYOUT)
     want = policy.act(np.concatenate([obs["thrower"][:, :16], env.object_pos], axis=1))
     np.testing.assert_array_equal(human_thrower_fn(policy)(env, obs), want)

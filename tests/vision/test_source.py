@@ -56,7 +56,7 @@ def test_rgb_source_shape_and_history_across_steps_and_resets(env):
     np.testing.assert_array_equal(obs["catcher"][:, -48:], expected.reshape(3, -1))
 
     # Drop env 1's object through the floor: it fails on the next step and restarts its history.
-    g = env._groups[env.object_index[1]]
+    g = env.groups[env.object_index[1]]
     local = int(np.flatnonzero(g.env_ids == 1)[0])
     adr = g.scene.model.jnt_qposadr[g.scene.model.joint(g.scene.object_joint).id]
     g.sim.qpos[local, adr + 2] = 0.0
@@ -74,7 +74,7 @@ def test_rgb_source_shape_and_history_across_steps_and_resets(env):
 def test_visibility_comes_from_the_mask(env):
     env.reset(seed=0)
     assert env.feature_source.visible.tolist() == [True, True, True]  # in the thrower's palm
-    g = env._groups[env.object_index[2]]
+    g = env.groups[env.object_index[2]]
     local = int(np.flatnonzero(g.env_ids == 2)[0])
     adr = g.scene.model.jnt_qposadr[g.scene.model.joint(g.scene.object_joint).id]
     g.sim.qpos[local, adr : adr + 3] = [-1.0, 0.0, 1.6]  # behind the head

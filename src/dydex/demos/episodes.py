@@ -18,11 +18,6 @@ import numpy as np
 
 from dydex.envs.handover import FAILURES, HandoverEnv
 
-# Layout of HandoverEnv.state() (Eq. 4): thrower obs 24, catcher obs 64, qdot_throw 13,
-# qdot_catch 13, p_obj 3, v_obj 3.
-STATE_P_OBJ = slice(114, 117)
-STATE_V_OBJ = slice(117, 120)
-
 
 @dataclass
 class Episode:
@@ -75,6 +70,8 @@ class EpisodeTracker:
     def __init__(self, env: HandoverEnv) -> None:
         self.env = env
         self._names = [o.name for o in env.objects]
+        # Where the object's position and velocity lie in the env's critic state (`env.layout`).
+        self._p_obj, self._v_obj = env.layout.state["p_obj"], env.layout.state["v_obj"]
         self._buffers: list[dict[str, list]] = [self._fresh(i) for i in range(env.num_envs)]
 
     def _fresh(self, i: int) -> dict[str, list]:
@@ -82,8 +79,8 @@ class EpisodeTracker:
         state = env.state()[i]
         return {
             "frames": [],
-            "p_obj": [state[STATE_P_OBJ].copy()],
-            "v_obj": [state[STATE_V_OBJ].copy()],
+            "p_obj": [state[self._p_obj].copy()],
+            "v_obj": [state[self._v_obj].copy()],
             "hit": [bool(env.hit[i])],
             "p_hand": [env.palm_pos("thrower")[i].copy()],
             "target": env.target[i].copy(),
@@ -109,14 +106,14 @@ class EpisodeTracker:
         for i, buf in enumerate(self._buffers):
             if done[i]:
                 s = final_state[i]
-                buf["p_obj"].append(s[STATE_P_OBJ].copy())
-                buf["v_obj"].append(s[STATE_V_OBJ].copy())
+                buf["p_obj"].append(s[self._p_obj].copy())
+                buf["v_obj"].append(s[self._v_obj].copy())
                 # The env resets the thrower's palm too; the final palm pose is not kept by the
                 # env, the last pre-reset one stands in for it.
                 buf["p_hand"].append(buf["p_hand"][-1])
             else:
-                buf["p_obj"].append(state[i, STATE_P_OBJ].copy())
-                buf["v_obj"].append(state[i, STATE_V_OBJ].copy())
+                buf["p_obj"].append(state[i, self._p_obj].copy())
+                buf["v_obj"].append(state[i, self._v_obj].copy())
                 buf["p_hand"].append(palm[i].copy())
             buf["hit"].append(bool(info["hit"][i]))
             if done[i]:

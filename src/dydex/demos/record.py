@@ -78,7 +78,7 @@ class HeadCamera:
     def __init__(self, env: HandoverEnv, size: int) -> None:
         self.env = env
         self._views = []
-        for g in env._groups:
+        for g in env.groups:
             model = g.sim.get_model(0)
             self._views.append((g, model, FrameRenderer(model, size, size), mujoco.MjData(model)))
         self._camera = env.scene.robot.camera
@@ -89,7 +89,7 @@ class HeadCamera:
         images, masks = [], {}
         out_rgb: dict[int, np.ndarray] = {}
         for g, model, renderer, data in self._views:
-            rgba = g.sim.batch.expanded("geom_rgba")
+            rgba = g.sim.expanded("geom_rgba")
             for i, e in enumerate(g.env_ids):
                 if rgba is not None:
                     model.geom_rgba[:] = rgba[i]
@@ -114,10 +114,11 @@ def frame_fn(camera: HeadCamera | None, label=None):
     """
 
     def frame(env: HandoverEnv, obs: dict, action: np.ndarray) -> dict:
+        thrower = env.layout.obs["thrower"]
         out = {
             "action": action if label is None else label(),
-            "q_throw": obs["thrower"][:, :13],
-            "p_target": obs["thrower"][:, 13:16],
+            "q_throw": thrower.read(obs["thrower"], "q"),
+            "p_target": thrower.read(obs["thrower"], "p_target"),
             "p_obj": env.object_pos,
             "p_hand": env.palm_pos("thrower"),
         }

@@ -131,6 +131,11 @@ class KeyboardDevice:
             self._arm[:] = 0.0
             self._grip = 1.0
 
+    def stop(self) -> None:
+        """End the session after this episode (as the End key does): the viewer was closed."""
+        with self._lock:
+            self._done = True
+
     def poll(self) -> TeleopCommand:
         with self._lock:
             cmd = TeleopCommand(arm=self._arm.copy(), grip=self._grip, done=self._done)
@@ -152,7 +157,7 @@ class TeleopThrower:
         from dydex.demos.scripted import ScriptedThrowerConfig
 
         self.env, self.device = env, device
-        idx = env._idx["thrower"]
+        idx = env.indices["thrower"]
         lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
         target = np.asarray(open_hand if open_hand is not None else ScriptedThrowerConfig().open_hand)
         self._open = np.clip(2.0 * (target - lo) / (hi - lo) - 1.0, -1.0, 1.0)
@@ -213,7 +218,7 @@ def record_teleop(cfg: RecordConfig) -> Path:
 
     env = make_env(cfg.objects, 1, cfg.randomize, cfg.num_threads, cfg.seed, cfg.episode_length_s)
     device = KeyboardDevice()
-    g = env._groups[0]
+    g = env.groups[0]
     model = g.sim.get_model(0)
     data = mujoco.MjData(model)
     camera = HeadCamera(env, cfg.image_size) if cfg.render else None
@@ -233,7 +238,7 @@ def record_teleop(cfg: RecordConfig) -> Path:
             clock[0] += env.step_dt  # real time: one control step per 1/60 s
             time.sleep(max(0.0, clock[0] - time.perf_counter()))
             if not viewer.is_running():
-                device._done = True
+                device.stop()
 
         run_teleop(
             env,

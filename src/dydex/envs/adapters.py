@@ -238,14 +238,14 @@ class _PerObjectEnvs:
         """
         from dydex.sim.render import FrameRenderer  # a GL context only when a frame is asked for
 
-        sim = self.env._groups[0].sim  # the active env's only object batch
+        sim = self.env.groups[0].sim  # the active env's only object batch
         if self._renderer is None or self._renderer[0] != self.active:
             if self._renderer is not None:
                 self._renderer[2].close()
             model = sim.get_model(0)
             self._renderer = (self.active, model, FrameRenderer(model, RENDER_SIZE[1], RENDER_SIZE[0]))
         _, model, renderer = self._renderer
-        sim.batch.get_model(0, model)  # this episode's randomised colours and parameters, in place
+        sim.get_model(0, out=model)  # this episode's randomised colours and parameters, in place
         return renderer.rgb(sim.get_data(0), RENDER_CAMERA)
 
     def close(self) -> None:

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from dydex.envs.features import FEATURE_SOURCES
+from dydex.envs.features import FEATURE_SOURCES, is_import_path
 from dydex.envs.rewards import RewardConfig
 
 MAX_OBJECT_RADIUS = 0.25
@@ -119,7 +119,11 @@ class EnvConfig:
     decimation: int = 2
     """Physics steps per control step: 120 Hz physics, 60 Hz control."""
     feature_source: str = "geometric"
-    """Where the visual feature f comes from: "geometric" (no rendering), "none" (zeros), "rgb"."""
+    """Where the visual feature f comes from: "geometric" (no rendering), "none" (zeros), "rgb", or
+    another source as "package.module:factory" (a callable of the env returning the source)."""
+    sim_backend: str = "mujoco"
+    """Simulation backend (`dydex.sim.backend`): "mujoco" (`BatchedSim`, CPU threads), another
+    registered name, or "package.module:Class"."""
     history: int = 6
     """Frames of f in the catcher's observation (f_t ... f_{t-5})."""
     target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
@@ -167,10 +171,13 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.episode_length_s must be > 0 s, got {self.episode_length_s}")
         if self.decimation < 1:
             raise ValueError(f"EnvConfig.decimation must be >= 1, got {self.decimation}")
-        if self.feature_source not in FEATURE_SOURCES:
+        if self.feature_source not in FEATURE_SOURCES and not is_import_path(self.feature_source):
             raise ValueError(
-                f"EnvConfig.feature_source must be one of {FEATURE_SOURCES}, got {self.feature_source!r}"
+                f"EnvConfig.feature_source must be one of {FEATURE_SOURCES} or 'package.module:factory', "
+                f"got {self.feature_source!r}"
             )
+        if not self.sim_backend:
+            raise ValueError("EnvConfig.sim_backend must name a backend, got ''")
         if self.history < 1:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
         for lo, hi in zip(self.target_low, self.target_high, strict=True):

@@ -146,28 +146,52 @@ def object_visible(f: np.ndarray) -> np.ndarray:
     return f[:, 7] > 0.5
 
 
-# name -> factory(env) building the source for a HandoverEnv. Another source (the RGB encoder)
-# registers itself here; the env looks its config's `feature_source` up, nothing else changes.
-_FACTORIES: dict[str, Callable[[Any], FeatureSource]] = {}
+# name -> factory(env) building the source for a HandoverEnv, or the import path of one
+# ("package.module:attribute", loaded on first use: the encoder and renderer of "rgb" load only when
+# asked for, and this module imports nothing of theirs). `EnvConfig.feature_source` also takes an
+# import path directly: a new source is one new module, nothing here changes.
+_FACTORIES: dict[str, Callable[[Any], FeatureSource] | str] = {
+    "rgb": "dydex.vision.source:make_rgb_features",
+}
 
 
-def register_feature_source(name: str, factory: Callable[[Any], FeatureSource]) -> None:
-    """Make `EnvConfig(feature_source=name)` build its source with `factory(env)`."""
+def is_import_path(name: str) -> bool:
+    """Whether `name` reads "package.module:attribute"."""
+    module, sep, attr = name.partition(":")
+    return bool(
+        sep and module and attr and all(p.isidentifier() for p in module.split(".")) and attr.isidentifier()
+    )
+
+
+def register_feature_source(name: str, factory: Callable[[Any], FeatureSource] | str) -> None:
+    """Make `EnvConfig(feature_source=name)` build its source with `factory(env)` (a callable, or the
+    import path of one)."""
     if name not in FEATURE_SOURCES:
         raise ValueError(f"feature source name must be one of {FEATURE_SOURCES}, got {name!r}")
     _FACTORIES[name] = factory
 
 
-def make_feature_source(name: str, env: Any) -> FeatureSource:
-    """Build the registered source `name` for `env`."""
-    if name == "rgb" and name not in _FACTORIES:
-        from dydex.vision import register_rgb_source  # the encoder and renderer load only when asked for
+def _load(path: str) -> Callable[[Any], FeatureSource]:
+    import importlib
 
-        register_rgb_source()
-    if name not in _FACTORIES:
-        hint = " (it is registered by the vision module: import dydex.vision first)" if name == "rgb" else ""
-        raise ValueError(f"feature_source {name!r} is not available{hint}; registered: {sorted(_FACTORIES)}")
-    return _FACTORIES[name](env)
+    module, _, attr = path.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"feature source {path!r} cannot be loaded: {exc}") from exc
+
+
+def make_feature_source(name: str, env: Any) -> FeatureSource:
+    """Build the registered source `name` (or the one at import path `name`) for `env`."""
+    factory = _FACTORIES.get(name, name if is_import_path(name) else None)
+    if factory is None:
+        raise ValueError(
+            f"feature_source {name!r} is not available; registered: {sorted(_FACTORIES)}, or give "
+            "'package.module:factory'"
+        )
+    if isinstance(factory, str):
+        factory = _load(factory)
+    return factory(env)
 
 
 register_feature_source("geometric", lambda env: env.geometric_features)

@@ -42,15 +42,13 @@ class PrivilegedState:
 
     @classmethod
     def from_env(cls, env: HandoverEnv) -> PrivilegedState:
-        qpos, qvel = env._gather("qpos"), env._gather("qvel")
         agents = env.possible_agents
-        contact = {a: env._sensor(env.scene.hand_object_sensor(a)) > 0 for a in agents}
         return cls(
-            q={a: qpos[:, env._idx[a].qpos].copy() for a in agents},
-            qdot={a: qvel[:, env._idx[a].qvel].copy() for a in agents},
+            q={a: env.joint_pos(a).copy() for a in agents},
+            qdot={a: env.joint_vel(a).copy() for a in agents},
             p_obj=env.object_pos.copy(),
-            v_obj=qvel[:, env._obj_qvel : env._obj_qvel + 3].copy(),
-            contact=contact,
+            v_obj=env.object_vel.copy(),
+            contact={a: env.contact_count(env.scene.hand_object_sensor(a)) > 0 for a in agents},
             palm_pos={a: env.palm_pos(a).copy() for a in agents},
             target=env.target.copy(),
             episode_step=env.episode_length.copy(),

@@ -34,7 +34,6 @@ from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
 from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures, throw_window
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec, gaussian_kl
-from dydex.rl.trainer import human_obs
 
 HUMAN_KEYS = ("jerk_rms", "apex", "curvature", "kl_human")
 """Human-likeness figures, in table order (see `dydex.eval.metrics`)."""
@@ -97,6 +96,7 @@ class PolicyPair:
 
     def __init__(self, checkpoint: Path, env: HandoverEnv) -> None:
         self.agents, self.algo = load_agents(checkpoint, env)
+        self.joint_action = env.layout.joint_action
 
     def _dists(self, obs: dict) -> dict[str, torch.distributions.Normal]:
         with torch.no_grad():
@@ -107,10 +107,8 @@ class PolicyPair:
                 }
             joint = torch.as_tensor(joint_observation(obs), dtype=torch.float32)
             d = self.agents["agent"].actor.distribution(joint)
-            return {
-                "thrower": torch.distributions.Normal(d.loc[:, :13], d.scale[:, :13]),
-                "catcher": torch.distributions.Normal(d.loc[:, 13:], d.scale[:, 13:]),
-            }
+            part = self.joint_action
+            return {a: torch.distributions.Normal(part.read(d.loc, a), part.read(d.scale, a)) for a in AGENTS}
 
     def act(self, env: HandoverEnv, obs: dict) -> tuple[dict[str, np.ndarray], torch.distributions.Normal]:
         """Mean actions per agent and the thrower's action distribution."""
@@ -185,7 +183,8 @@ def rollout(
     n = env.num_envs
     per_env = np.broadcast_to(np.asarray(per_env, dtype=int), (n,))
     names = [o.name for o in env.objects]
-    arm = env._idx["thrower"].qpos[:7]
+    arm = env.indices["thrower"].arm_qpos
+    p_obj = env.layout.state["p_obj"]
     obs = env.reset(seed=seed)
     camera = TwoViewCamera(env, film, video_height) if film else None
     frames: dict[int, list[np.ndarray]] = {i: [] for i in film or []}
@@ -208,13 +207,13 @@ def rollout(
                 for i in filming:
                     frames[i].append(camera.frame(i))
             k = env.episode_length.copy()  # this step's index in each env's episode
-            rec_q[k, envs] = env._gather("qpos")[:, arm]
+            rec_q[k, envs] = env.gather("qpos")[:, arm]
             rec_p[k, envs] = env.object_pos
             actions, thrower_dist = pair.act(env, obs)
             measure_kl = human is not None and thrower_dist is not None
             if measure_kl:
                 with torch.no_grad():
-                    o_star = human_obs(torch.as_tensor(env.state(), dtype=torch.float32))
+                    o_star = env.layout.human_obs(torch.as_tensor(env.state(), dtype=torch.float32))
                     rec_kl[k, envs] = gaussian_kl(human.distribution(o_star), thrower_dist).numpy()
             obs, _, _, _, info = env.step(actions)
             rec_c[k, envs] = info["contact"]["catcher"]
@@ -222,7 +221,7 @@ def rollout(
             ended = np.flatnonzero(info["done"] & (finished < per_env))
             for i in ended:
                 length = k[i] + 1
-                rec_p[length, i] = info["final_state"][i, 114:117]
+                rec_p[length, i] = info["final_state"][i, p_obj]
                 c, t = rec_c[:length, i], rec_t[:length, i]
                 failures = tuple(f for f in FAILURES if info["failure_masks"][f][i])
                 outcome = episode_outcome(names[env.object_index[i]], c, t, env.max_episode_length, failures)

@@ -35,10 +35,7 @@ class TwoViewCamera:
         for i in self.env_ids:
             if not 0 <= i < env.num_envs:
                 raise ValueError(f"env_ids must lie in [0, {env.num_envs}), got {i}")
-            for g in env._groups:
-                local = np.flatnonzero(g.env_ids == i)
-                if local.size:
-                    self._where[i] = (g, int(local[0]))
+            self._where[i] = env.groups.locate(i)
         self._renderers: dict[int, tuple[FrameRenderer, FrameRenderer, mujoco.MjModel]] = {}
 
     def _renderers_for(self, group) -> tuple[FrameRenderer, FrameRenderer, mujoco.MjModel]:

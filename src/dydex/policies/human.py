@@ -30,8 +30,10 @@ import numpy as np
 import torch
 from torch import nn
 
-OBS_DIM = 19
-ACTION_DIM = 13
+from dydex.envs.layout import DEFAULT_LAYOUT
+
+OBS_DIM = DEFAULT_LAYOUT.human.dim  # o* = (q_throw 13, p_target 3, p_obj 3), `envs.layout`
+ACTION_DIM = DEFAULT_LAYOUT.action["thrower"].dim
 CHECKPOINT = "policy.pt"
 CONFIG = "config.json"
 
@@ -259,8 +261,9 @@ def human_thrower_fn(policy: HumanPolicy):
     from dydex.demos.dataset import o_star
 
     def act(env, obs: dict) -> np.ndarray:
-        thrower = obs["thrower"]
-        return policy.act(o_star(thrower[:, :13], thrower[:, 13:16], env.object_pos))
+        part = env.layout.obs["thrower"]
+        q, p_target = part.read(obs["thrower"], "q"), part.read(obs["thrower"], "p_target")
+        return policy.act(o_star(q, p_target, env.object_pos))
 
     return act
 

@@ -132,7 +132,7 @@ class Distiller:
         follow_teacher = self.rng.random(env.num_envs) < beta
         episodes = hits = successes = 0
         for _ in range(self.cfg.steps_per_round):
-            own, privileged = env._obs, env.privileged_observations()
+            own, privileged = env.last_obs, env.privileged_observations()
             actions = {}
             with torch.no_grad():
                 for a in AGENTS:
@@ -254,7 +254,7 @@ class Distiller:
         self.rng.bit_generator.state = ckpt["rng"]
         self.generator.set_state(ckpt["generator"])
         self.env.load_state_dict(ckpt["env"])
-        if self.env._obs is None:
+        if self.env.last_obs is None:
             self.env.reset(seed=self.cfg.seed)
         data = np.load(self.out / "dataset.npz")
         self.data = {k: [data[k]] for k in self.data}

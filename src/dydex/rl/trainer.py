@@ -37,8 +37,6 @@ from dydex.rl.config import TrainConfig, resume_changes
 from dydex.rl.mappo import Agent, AgentSpec, Batch, compute_advantages, update
 
 TASK = "handover"
-# Layout of HandoverEnv.state(): thrower obs (24), catcher obs (64), qdot x2 (26), p_obj (3), v_obj (3).
-_P_OBJ = slice(24 + 64 + 26, 24 + 64 + 26 + 3)
 
 
 def _jsonable(obj):
@@ -51,11 +49,6 @@ def _jsonable(obj):
     if isinstance(obj, Path):
         return str(obj)
     return obj
-
-
-def human_obs(state: torch.Tensor) -> torch.Tensor:
-    """o* = (q_throw, p_target, p_obj) of the human policy, from the critic state. Shape: (..., 19)."""
-    return torch.cat([state[..., :16], state[..., _P_OBJ]], dim=-1)
 
 
 class TrainingStopped(Exception):
@@ -205,7 +198,7 @@ class Trainer:
         """One rollout of T steps. Returns per-agent tensors (T, N, ...) and episode statistics."""
         env, T, N = self.env, self.cfg.algo.rollout_steps, self.env.num_envs
         if self._obs is None:
-            self._obs = env._obs if env._obs is not None else env.reset()
+            self._obs = env.last_obs if env.last_obs is not None else env.reset()
         names = list(self.agents)
         buf = {a: {"obs": [], "actions": [], "log_probs": []} for a in names}
         states, next_states, rewards, terms, truncs = [], [], [], [], []
@@ -314,7 +307,7 @@ class Trainer:
                 values=values_n,
                 returns=returns_n,
                 advantages=flat(adv),
-                human_obs=flat(human_obs(states)) if name in ("thrower", "agent") else None,
+                human_obs=flat(self.env.layout.human_obs(states)) if name in ("thrower", "agent") else None,
             )
             stats = update(
                 agent,
@@ -323,7 +316,7 @@ class Trainer:
                 self.generator,
                 human_policy=self.human if regularised else None,
                 lambda_reg=self.lambda_reg,
-                human_dims=13,
+                human_dims=self.env.layout.action["thrower"].dim,
                 allreduce=dist.allreduce_mean_grads if self.world > 1 else None,
             )
             for k, v in stats.items():

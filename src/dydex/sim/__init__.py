@@ -1,5 +1,9 @@
-"""Batched CPU simulation: many copies of one MuJoCo model stepped together, with contact sensors."""
+"""Batched simulation: many copies of one MuJoCo model stepped together, with contact sensors.
 
+`SimBackend` (`dydex.sim.backend`) is the contract an env relies on; `BatchedSim` (CPU) implements it.
+"""
+
+from dydex.sim.backend import SimBackend, make_backend, register_backend
 from dydex.sim.batched import (
     DEFAULT_BIND,
     STATE_SPEC,
@@ -26,8 +30,11 @@ __all__ = [
     "BatchedSim",
     "Contact",
     "ContactSensorLayout",
+    "SimBackend",
     "add_contact_sensor",
     "contact_list",
     "contact_sensor_layout",
+    "make_backend",
+    "register_backend",
     "step_reproduces",
 ]

@@ -235,6 +235,10 @@ class BatchedSim:
         """
         return self._batch.expand(field)
 
+    def expanded(self, field: str) -> np.ndarray | None:
+        """The per-environment values of `field` if `expand` made them, else None (all share the model's)."""
+        return self._batch.expanded(field)
+
     def set_const(self, env_ids: EnvIds = None, forward: bool = True) -> None:
         """Run mj_setConst per environment (after writing expanded fields it reads), then forward
         (unless `forward=False`: the caller forwards later)."""

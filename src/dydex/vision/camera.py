@@ -54,7 +54,7 @@ class HeadCamera:
     """Head-camera frames of a `HandoverEnv`'s envs.
 
     Args:
-        env: the env (its object groups, `env._groups`, fix the models and the env-to-group map).
+        env: the env (its object groups, `env.groups`, fix the models and the env-to-group map).
         cfg: image size and render options; the camera name defaults to the env robot's.
     """
 
@@ -66,7 +66,7 @@ class HeadCamera:
         self._renderers: list[TiledRenderer] = []
         self._object_geoms: list[int] = []
         self._env_ids: list[np.ndarray] = []
-        for g in env._groups:
+        for g in env.groups:
             gcfg = dataclasses.replace(cfg, max_tiles=min(cfg.max_tiles, len(g.env_ids)))
             if self._gl is None:
                 cols, rows = tile_grid(cfg.max_tiles, cfg.width, cfg.height)
@@ -108,13 +108,13 @@ class HeadCamera:
         slot = np.full(self.num_envs, -1, dtype=np.int64)
         slot[ids] = np.arange(ids.size)
         for group, renderer, geom, gids in zip(
-            env._groups, self._renderers, self._object_geoms, self._env_ids, strict=True
+            env.groups, self._renderers, self._object_geoms, self._env_ids, strict=True
         ):
             local = np.flatnonzero(slot[gids] >= 0)
             if local.size == 0:
                 continue
             sim = group.sim
-            rgba = sim.batch.expanded("geom_rgba")
+            rgba = sim.expanded("geom_rgba")
             g_rgb, g_seg = renderer.render(
                 sim.qpos[local],
                 geom_rgba=None if rgba is None else np.asarray(rgba)[local],

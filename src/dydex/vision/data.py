@@ -128,10 +128,8 @@ def place_in_view(env, rng: np.random.Generator, env_ids: np.ndarray, cfg: Rollo
     ang = rng.normal(0.0, 5.0 * cfg.toss_speed, size=(n, 3))
     slot = np.full(env.num_envs, -1, dtype=np.int64)
     slot[env_ids] = np.arange(n)
-    for g in env._groups:
-        model = g.scene.model
-        joint = model.joint(g.scene.object_joint).id
-        qadr, vadr = model.jnt_qposadr[joint], model.jnt_dofadr[joint]
+    qadr, vadr = env.object_indices.qpos, env.object_indices.qvel
+    for g in env.groups:
         local_ids = np.flatnonzero(slot[g.env_ids] >= 0)
         if local_ids.size == 0:
             continue

@@ -31,9 +31,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from dydex.envs.features import FEATURE_DIM
 from dydex.vision.labels import LABEL_DIM
 
-FEATURE_DIM = 8
 CHECKPOINT_VERSION = 1
 POOLINGS = ("keypoints", "grid")
 

@@ -78,10 +78,8 @@ def throw_frames(cfg: ThrowGridConfig, resolution: int) -> tuple[np.ndarray, np.
     try:
         env.reset(seed=cfg.seed)
         env.background_noise[:] = False  # the picture shows the scene; noise is in the dataset
-        g = env._groups[0]
-        model = g.scene.model
-        joint = model.joint(g.scene.object_joint).id
-        qadr, vadr = model.jnt_qposadr[joint], model.jnt_dofadr[joint]
+        g = env.groups[0]
+        qadr, vadr = env.object_indices.qpos, env.object_indices.qvel
         g.sim.qpos[0, qadr + 2] += cfg.lift
         p0 = g.sim.qpos[0, qadr : qadr + 3].copy()
         g.sim.qvel[0, vadr : vadr + 3] = (
@@ -89,7 +87,7 @@ def throw_frames(cfg: ThrowGridConfig, resolution: int) -> tuple[np.ndarray, np.
         ) / cfg.flight_time - GRAVITY * cfg.flight_time / 2
         g.sim.forward([0])
         action = env.hold_action()
-        hand = env._idx["thrower"].hand
+        hand = env.indices["thrower"].hand
         action["thrower"][:, hand] = -1.0  # open the thrower's fingers
         images, masks, times = [], [], []
         for k in range(cfg.frames * cfg.every):

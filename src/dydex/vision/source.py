@@ -116,3 +116,9 @@ def rgb_source_factory(
         return RGBFeatures(env, model, res)
 
     return factory
+
+
+def make_rgb_features(env: Any) -> RGBFeatures:
+    """The default `rgb` source of `env`: the checkpoint's encoder (`checkpoint_path`). The feature
+    registry (`envs.features`) names this function by its import path."""
+    return rgb_source_factory()(env)
