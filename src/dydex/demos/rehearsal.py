@@ -39,7 +39,7 @@ class Rehearsal:
 
     Args:
         env: the batched env.
-        group: one of `env._groups` (its `sim` and `env_ids`).
+        group: one of `env.groups` (its `sim` and `env_ids`).
     """
 
     def __init__(self, env: HandoverEnv, group) -> None:
@@ -47,11 +47,11 @@ class Rehearsal:
         self.group = group
         self._model: mujoco.MjModel | None = None
         self._data: mujoco.MjData | None = None
-        self._obj_qpos = env._obj_qpos
-        self._obj_qvel = env._obj_qvel
+        self._obj_qpos = env.object_indices.qpos
+        self._obj_qvel = env.object_indices.qvel
         layout = contact_sensor_layout(group.sim.model, Scene.arm_object_sensor("catcher"))
         self._catcher_found = int(layout.field_index("found")[0, 0])
-        self._ctrl_maps = {a: env._idx[a] for a in ("thrower", "catcher")}
+        self._ctrl_maps = {a: env.indices[a] for a in ("thrower", "catcher")}
         self._catcher_ctrl = self._to_ctrl("catcher", env.hold_action()["catcher"][0])
 
     def _to_ctrl(self, agent: str, action: np.ndarray) -> np.ndarray:

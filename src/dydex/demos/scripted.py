@@ -176,7 +176,7 @@ class ScriptedThrower:
         self.cfg = cfg or ScriptedThrowerConfig()
         self.rng = np.random.default_rng(seed)
         n = env.num_envs
-        idx = env._idx["thrower"]
+        idx = env.indices["thrower"]
         self.arm_qpos = idx.qpos[:ARM_DOF]
         self.vmax = idx.ctrl_hi[idx.arm]
         lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
@@ -188,10 +188,10 @@ class ScriptedThrower:
         joint_range = np.array([model.jnt_range[model.joint(j).id] for j in joints])
         self._kin = [
             HandPointKinematics(g.sim.model, hand_body, self.arm_qpos, idx.qvel[:ARM_DOF], joint_range)
-            for g in env._groups
+            for g in env.groups
         ]
-        self._rehearsal = [Rehearsal(env, g) for g in env._groups]
-        self.obj_body = env._obj_body
+        self._rehearsal = [Rehearsal(env, g) for g in env.groups]
+        self.obj_body = env.object_indices.body
         self.dt = env.step_dt
         self.q_plan = np.zeros((n, env.max_episode_length + 2, ARM_DOF))
         """Planned arm joint angles at each control step of the episode, radians. Shape: (n, T + 2, 7)."""
@@ -224,7 +224,7 @@ class ScriptedThrower:
     def plan(self, env_ids: np.ndarray) -> None:
         """Plan a throw from the current state of the given envs (at the start of their episodes)."""
         env_ids = np.asarray(env_ids, dtype=np.int64)
-        for g, kin, rehearsal in zip(self.env._groups, self._kin, self._rehearsal, strict=True):
+        for g, kin, rehearsal in zip(self.env.groups, self._kin, self._rehearsal, strict=True):
             for i in np.flatnonzero(np.isin(g.env_ids, env_ids)):
                 e = int(g.env_ids[i])
                 qpos = g.sim.qpos[i].copy()
@@ -394,10 +394,10 @@ class ScriptedThrower:
             self.plan(fresh)
         k = env.episode_length
         if self.cfg.aim_at_release:
-            for g, kin in zip(env._groups, self._kin, strict=True):
+            for g, kin in zip(env.groups, self._kin, strict=True):
                 for i in np.flatnonzero(k[g.env_ids] == self.release_step[g.env_ids] - 1):
                     self.aim_release(int(g.env_ids[i]), kin, g.sim.qpos[i].copy())
-        q = env._gather("qpos")[:, self.arm_qpos]
+        q = env.gather("qpos")[:, self.arm_qpos]
         rows = np.arange(env.num_envs)
         self.label = self.command(rows, k, q)
         return self.perturb(rows, k, self.label)

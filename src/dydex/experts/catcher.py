@@ -137,7 +137,7 @@ class ScriptedCatcher:
         self._site = model.site(side.palm_site).id
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
-        idx = env._idx["catcher"]
+        idx = env.indices["catcher"]
         self.vmax = idx.ctrl_hi[idx.arm]
         lo, hi = idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]
         self.open_hand = env.hold_action()["catcher"][0, ARM_DOF:]
@@ -151,8 +151,8 @@ class ScriptedCatcher:
         n = env.num_envs
         # The object's centre over the palm site when it rests there, palm frame (per env's object).
         self.offset = np.zeros((n, 3))
-        for k, g in enumerate(env._groups):
-            self.offset[g.env_ids] = env._palm_grasp[k][0]
+        for k, g in enumerate(env.groups):
+            self.offset[g.env_ids] = env.palm_grasp[k][0]
         # Palm frame: x the normal, y across the palm (the thumb's side), z toward the wrist.
         self.aim = self.offset + np.array([0.0, self.cfg.landing[0], -self.cfg.landing[1]])
         self.phase = np.zeros(n, dtype=np.int64)
