@@ -314,7 +314,7 @@ def test_action_filter_low_passes_the_arm_targets_only():
     plain = make(num_envs=2, randomization=NO_DR)
     plain.reset(seed=0)
     for _ in range(2):
-        ctrl = plain._actions_to_ctrl(action)
+        ctrl = plain.actions_to_ctrl(action)
         np.testing.assert_allclose(ctrl[:, idx.actuators[idx.arm]], np.tile(0.8 * hi, (2, 1)))
     with pytest.raises(
         ValueError, match=r"EnvConfig.action_filter must be two weights \(thrower, catcher\) in \(0, 1\]"

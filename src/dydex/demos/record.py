@@ -146,8 +146,6 @@ def env_summary(env: HandoverEnv) -> dict:
 def record(cfg: RecordConfig) -> Path:
     """Record `cfg.episodes` episodes into `cfg.out`; returns the file's path."""
     if cfg.source == "teleop":
-        from dydex.demos.teleop import record_teleop
-
         return record_teleop(cfg)
     env = make_env(cfg.objects, cfg.num_envs, cfg.randomize, cfg.num_threads, cfg.seed, cfg.episode_length_s)
     per_object = -(-cfg.episodes // len(env.objects))
@@ -174,4 +172,50 @@ def record(cfg: RecordConfig) -> Path:
     finally:
         if camera is not None:
             camera.close()
+    return writer.finalize()
+
+
+def record_teleop(cfg: RecordConfig) -> Path:
+    """`demos record --source teleop`: the keyboard through MuJoCo's viewer, in real time."""
+    import time
+
+    import mujoco.viewer
+
+    from dydex.demos.teleop import KeyboardDevice, run_teleop
+
+    env = make_env(cfg.objects, 1, cfg.randomize, cfg.num_threads, cfg.seed, cfg.episode_length_s)
+    device = KeyboardDevice()
+    g = env.groups[0]
+    model = g.sim.get_model(0)
+    data = mujoco.MjData(model)
+    camera = HeadCamera(env, cfg.image_size) if cfg.render else None
+    writer = DemoWriter.create(
+        cfg.out,
+        {"env": env_summary(env), "record": {"source": "teleop", "objects": cfg.objects}},
+        image_size=cfg.image_size if cfg.render else None,
+        fps=1.0 / env.step_dt,
+        overwrite=cfg.overwrite,
+    )
+    with mujoco.viewer.launch_passive(model, data, key_callback=device.key_callback) as viewer:
+        clock = [time.perf_counter()]
+
+        def sync() -> None:
+            g.sim.get_data(0, forward=False, out=data)
+            viewer.sync()
+            clock[0] += env.step_dt  # real time: one control step per 1/60 s
+            time.sleep(max(0.0, clock[0] - time.perf_counter()))
+            if not viewer.is_running():
+                device.stop()
+
+        run_teleop(
+            env,
+            device,
+            cfg.episodes,
+            cfg.seed,
+            frame_fn=frame_fn(camera),
+            on_episode=lambda ep: write_episodes(writer, [ep], "teleop", cfg.seed),
+            on_step=sync,
+        )
+    if camera is not None:
+        camera.close()
     return writer.finalize()

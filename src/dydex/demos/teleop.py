@@ -1,4 +1,4 @@
-"""Teleoperating the thrower: a device protocol, a keyboard device, a scripted device, the recorder.
+"""Teleoperating the thrower: a device protocol, a keyboard device, a scripted device.
 
 The paper collects its demonstrations by teleoperating the right arm in simulation (§III-B). A
 `TeleopDevice` turns a person's input into a `TeleopCommand` once per control step: 7 normalised
@@ -15,6 +15,7 @@ Keyboard (the viewer's own shortcuts stay active; these keys do not collide with
     ENTER          toggle the grip: open the hand to release, close it again
     END            finish the recording after the current episode
 Commands decay by `decay` per control step, so a joint stops when its key is let go.
+`demos.record.record_teleop` records such sessions into a demonstration file.
 
 Example:
     dydex demos record --source teleop --objects cube --episodes 5 --out out/teleop.h5
@@ -23,18 +24,13 @@ Example:
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from dydex.envs.handover import HandoverEnv
-
-if TYPE_CHECKING:
-    from dydex.demos.record import RecordConfig
 
 ARM_DOF = 7
 KEY_RIGHT, KEY_LEFT, KEY_DOWN, KEY_UP = 262, 263, 264, 265
@@ -205,50 +201,3 @@ def run_teleop(
         after_step=on_step,
         stop=lambda: thrower.done,
     )
-
-
-def record_teleop(cfg: RecordConfig) -> Path:
-    """`demos record --source teleop`: the keyboard through MuJoCo's viewer, in real time."""
-    import mujoco
-    import mujoco.viewer
-
-    from dydex.demos.dataset import DemoWriter
-    from dydex.demos.evaluate import make_env
-    from dydex.demos.record import HeadCamera, env_summary, frame_fn, write_episodes
-
-    env = make_env(cfg.objects, 1, cfg.randomize, cfg.num_threads, cfg.seed, cfg.episode_length_s)
-    device = KeyboardDevice()
-    g = env.groups[0]
-    model = g.sim.get_model(0)
-    data = mujoco.MjData(model)
-    camera = HeadCamera(env, cfg.image_size) if cfg.render else None
-    writer = DemoWriter.create(
-        cfg.out,
-        {"env": env_summary(env), "record": {"source": "teleop", "objects": cfg.objects}},
-        image_size=cfg.image_size if cfg.render else None,
-        fps=1.0 / env.step_dt,
-        overwrite=cfg.overwrite,
-    )
-    with mujoco.viewer.launch_passive(model, data, key_callback=device.key_callback) as viewer:
-        clock = [time.perf_counter()]
-
-        def sync() -> None:
-            g.sim.get_data(0, forward=False, out=data)
-            viewer.sync()
-            clock[0] += env.step_dt  # real time: one control step per 1/60 s
-            time.sleep(max(0.0, clock[0] - time.perf_counter()))
-            if not viewer.is_running():
-                device.stop()
-
-        run_teleop(
-            env,
-            device,
-            cfg.episodes,
-            cfg.seed,
-            frame_fn=frame_fn(camera),
-            on_episode=lambda ep: write_episodes(writer, [ep], "teleop", cfg.seed),
-            on_step=sync,
-        )
-    if camera is not None:
-        camera.close()
-    return writer.finalize()

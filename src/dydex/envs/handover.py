@@ -23,16 +23,17 @@ curriculum's flag), episode_length, and on any done final_obs and final_state.
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 from gymnasium import spaces
 
 from dydex.assets.objects import resolve_objects
 from dydex.assets.scene import Scene
+from dydex.envs import terminations
 from dydex.envs.base import BatchedMARLEnv
 from dydex.envs.config import EnvConfig
-from dydex.envs.features import FEATURE_DIM, GeometricFeatures, make_feature_source, object_visible
-from dydex.envs.groups import RANDOMIZED_FIELDS, AgentIndices, ObjectGroup, ObjectGroups, ObjectIndices
+from dydex.envs.features import FEATURE_DIM, GeometricFeatures, make_feature_source
+from dydex.envs.grasp import palm_grasp_pose, place_in_palm
+from dydex.envs.groups import RANDOMIZED_FIELDS, AgentIndices, ObjectGroups, ObjectIndices
 from dydex.envs.layout import AGENTS, layout_for
 from dydex.envs.rewards import reward_terms
 
@@ -127,43 +128,13 @@ class HandoverEnv(BatchedMARLEnv):
         self.catch_start = np.zeros(n, dtype=bool)
         # Filtered arm commands (normalised), per agent; see EnvConfig.action_filter.
         self.arm_command = {a: np.zeros((n, len(self.indices[a].arm))) for a in AGENTS}
-        self.palm_grasp = [self._palm_grasp_pose(g) for g in self.groups]
+        thrower_palm = self.indices["thrower"].palm_site
+        self.palm_grasp = [
+            palm_grasp_pose(g, self.grasp_key, thrower_palm, self.object_indices) for g in self.groups
+        ]
         """Per group, the object's pose in the catcher's palm frame when held: (offset (3,),
         rotation (3, 3)), the thrower's grasp keyframe mirrored."""
         self.unstable_count = 0
-
-    def _palm_grasp_pose(self, g: ObjectGroup) -> tuple[np.ndarray, np.ndarray]:
-        """The object's pose in the thrower's palm-site frame at the grasp keyframe, mirrored across
-        the palm's lateral axis for the catcher: (offset (3,), rotation (3, 3)) in the palm frame."""
-        data = g.sim.get_data(0)
-        mujoco.mj_resetDataKeyframe(g.sim.model, data, self.grasp_key)
-        mujoco.mj_forward(g.sim.model, data)
-        site, body = self.indices["thrower"].palm_site, self.object_indices.body
-        rot = data.site_xmat[site].reshape(3, 3)
-        offset = rot.T @ (data.xpos[body] - data.site_xpos[site])
-        offset[1] = -offset[1]  # the palm's y axis is lateral (thumb side): mirrored for the other hand
-        return offset, rot.T @ data.xmat[body].reshape(3, 3)
-
-    def _place_in_catcher_palm(self, g: ObjectGroup, k: int, local: np.ndarray) -> None:
-        """Move the object of the given envs of group k into the catcher's palm, at rest."""
-        offset, rel = self.palm_grasp[k]
-        model = g.sim.model
-        site = self.indices["catcher"].palm_site
-        pos = g.sim.data("site_xpos")[local, site]
-        # site_xmat is not bound (not read per step): the palm body's frame times the site's own.
-        local_rot = np.empty(9)
-        mujoco.mju_quat2Mat(local_rot, model.site_quat[site])
-        body_rot = g.sim.data("xmat")[local, model.site_bodyid[site]].reshape(-1, 3, 3)
-        rot = body_rot @ local_rot.reshape(3, 3)
-        qpos, qvel = g.sim.qpos, g.sim.qvel
-        adr, vdr = self.object_indices.qpos, self.object_indices.qvel
-        for j, e in enumerate(local):
-            qpos[e, adr : adr + 3] = pos[j] + rot[j] @ offset
-            quat = np.empty(4)
-            mujoco.mju_mat2Quat(quat, (rot[j] @ rel).reshape(-1))
-            qpos[e, adr + 3 : adr + 7] = quat
-            qvel[e, vdr : vdr + 6] = 0.0
-        g.sim.forward(local)
 
     # ------------------------------------------------------------------ reading the physics
 
@@ -335,7 +306,9 @@ class HandoverEnv(BatchedMARLEnv):
             g.sim.forward(local)
             caught = local[self.catch_start[g.env_ids[local]]]
             if caught.size:
-                self._place_in_catcher_palm(g, k, caught)
+                place_in_palm(
+                    g, caught, self.palm_grasp[k], self.indices["catcher"].palm_site, self.object_indices
+                )
         n = len(env_ids)
         noise = cfg.randomization
         for a in AGENTS:
@@ -392,8 +365,6 @@ class HandoverEnv(BatchedMARLEnv):
             ctrl[:, idx.actuators] = value
         return ctrl
 
-    _actions_to_ctrl = actions_to_ctrl
-
     def hold_action(self) -> dict[str, np.ndarray]:
         """Normalised actions that hold the grasp keyframe: arms still, hands at the keyframe targets.
 
@@ -414,30 +385,9 @@ class HandoverEnv(BatchedMARLEnv):
     def failure_masks(
         self, obj_pos=None, catcher_palm=None, thrower_palm=None, f_geo=None
     ) -> dict[str, np.ndarray]:
-        """The five failure conditions (§III-A.4) at the current state. Each Shape: (num_envs,) bool.
-
-        The arguments, if given, are the current values the caller already computed.
-        """
-        cfg = self.cfg
-        obj_pos = self.object_pos if obj_pos is None else obj_pos
-        catcher_palm = self.palm_pos("catcher") if catcher_palm is None else catcher_palm
-        thrower_palm = self.palm_pos("thrower") if thrower_palm is None else thrower_palm
-        f_geo = self.geometric_features(self) if f_geo is None else f_geo
-        visible = getattr(self.feature_source, "visible", None)
-        unintended = np.zeros(self.num_envs, dtype=bool)
-        for agent in AGENTS:
-            unintended |= self.contact_count(Scene.arm_any_sensor(agent)) > self.contact_count(
-                Scene.arm_object_sensor(agent)
-            )
-        return {
-            "object_fell": obj_pos[:, 2] < cfg.min_object_height,
-            "catcher_off_target": np.linalg.norm(catcher_palm - self.target, axis=1)
-            > cfg.max_target_distance,
-            "palms_too_close": np.linalg.norm(thrower_palm - catcher_palm, axis=1) < cfg.min_palm_distance,
-            "unintended_contact": unintended,
-            # In rgb mode the segmentation mask of the rendered frame says whether the object is seen.
-            "out_of_view": ~(object_visible(f_geo) if visible is None else visible),
-        }
+        """The five failure conditions (§III-A.4) at the current state (`envs.terminations`). Each
+        Shape: (num_envs,) bool. The arguments, if given, are current values the caller computed."""
+        return terminations.failure_masks(self, obj_pos, catcher_palm, thrower_palm, f_geo)
 
     def privileged_observations(self) -> dict[str, np.ndarray]:
         """The current observations with f (and the catcher's history of it) from the geometric source,
@@ -492,31 +442,3 @@ class HandoverEnv(BatchedMARLEnv):
         if close is not None:
             close()
         self.groups.clear()
-
-    # Deprecated private names, kept until every tool reads the public ones above.
-    @property
-    def _groups(self) -> ObjectGroups:
-        return self.groups
-
-    @property
-    def _idx(self) -> dict[str, AgentIndices]:
-        return self.indices
-
-    @property
-    def _palm_grasp(self) -> list:
-        return self.palm_grasp
-
-    @property
-    def _obj_body(self) -> int:
-        return self.object_indices.body
-
-    @property
-    def _obj_qpos(self) -> int:
-        return self.object_indices.qpos
-
-    @property
-    def _obj_qvel(self) -> int:
-        return self.object_indices.qvel
-
-    _gather = gather
-    _sensor = contact_count

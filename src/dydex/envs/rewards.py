@@ -6,7 +6,9 @@ N m, joint velocities in rad/s. The env logs each weighted term as `reward/<name
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -65,25 +67,45 @@ def hand_proximity_penalty(l_hand: np.ndarray, k: float = 10.0) -> np.ndarray:
     return -np.exp(-k * l_hand)
 
 
-def reward_terms(
-    cfg: RewardConfig,
-    *,
-    l_target: np.ndarray,
-    l_obj: np.ndarray,
-    l_hand: np.ndarray,
-    contact_left: np.ndarray,
-    torque: np.ndarray,
-    qvel: np.ndarray,
-) -> dict[str, np.ndarray]:
-    """The weighted terms of Eq. 10; their sum is the shared reward.
+@dataclass(frozen=True)
+class RewardInputs:
+    """What the terms read, computed once per step by the env. Each Shape: (num_envs, ...)."""
+
+    l_target: np.ndarray
+    """|p_obj - p_target|, m."""
+    l_obj: np.ndarray
+    """|p_obj - p_catcher_palm|, m."""
+    l_hand: np.ndarray
+    """|p_thrower_palm - p_catcher_palm|, m."""
+    contact_left: np.ndarray
+    """The catcher's hand touches the object. bool."""
+    torque: np.ndarray
+    """Actuator torque per robot joint, N m. Shape: (num_envs, n)."""
+    qvel: np.ndarray
+    """Velocity per robot joint, rad/s. Shape: (num_envs, n)."""
+    env: Any = None
+    """The env itself, for a term that needs more than the above (read its public accessors)."""
+
+
+RewardTerm = Callable[[RewardInputs, RewardConfig], np.ndarray]
+
+# name -> unweighted term; the weight is the RewardConfig field of the same name. A new term is a
+# function here, its entry in TERMS and its weight in RewardConfig: the env and the trainer's
+# `reward/<name>` logs pick it up unchanged.
+TERMS: dict[str, RewardTerm] = {
+    "dist": lambda x, cfg: distance_reward(x.l_target, cfg.distance_scale),
+    "obj": lambda x, cfg: catching_reward(x.l_obj, cfg.distance_scale),
+    "contact": lambda x, cfg: contact_reward(x.contact_left),
+    "action": lambda x, cfg: action_penalty(x.torque, x.qvel),
+    "hand": lambda x, cfg: hand_proximity_penalty(x.l_hand, cfg.distance_scale),
+}
+
+
+def reward_terms(cfg: RewardConfig, **inputs: Any) -> dict[str, np.ndarray]:
+    """The weighted terms of Eq. 10 (`TERMS`, each times its weight); their sum is the shared reward.
 
     R = 4 R_dist + 0.5 R_obj + R_contact + 0.0001 P_action + P_hand   (Eq. 10, default weights)
+    `inputs`: the fields of `RewardInputs`.
     """
-    k = cfg.distance_scale
-    return {
-        "dist": cfg.dist * distance_reward(l_target, k),
-        "obj": cfg.obj * catching_reward(l_obj, k),
-        "contact": cfg.contact * contact_reward(contact_left),
-        "action": cfg.action * action_penalty(torque, qvel),
-        "hand": cfg.hand * hand_proximity_penalty(l_hand, k),
-    }
+    x = RewardInputs(**inputs)
+    return {name: getattr(cfg, name) * term(x, cfg) for name, term in TERMS.items()}

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dydex.eval.plots import variant_lambda
+
 VARIANTS = ("ours", "no_multi_agent", "no_human_reg", "no_hybrid", "open_loop")
 LABELS = {
     "ours": "Ours",
@@ -131,14 +133,8 @@ def variant_config(cfg: AblateConfig, name: str, seed: int):
 
 
 def lambda_of(cfg: AblateConfig, name: str) -> float | None:
-    """lambda_reg of a run of the sweep, None for runs outside it."""
-    if name == "ours":
-        return 0.2
-    if name == "no_human_reg":
-        return 0.0
-    if name.startswith("lambda_"):
-        return float(name.removeprefix("lambda_"))
-    return None
+    """lambda_reg of a run of the sweep, None for runs outside it (`plots.variant_lambda`)."""
+    return variant_lambda(name)
 
 
 def _train_one(train_cfg) -> Path:

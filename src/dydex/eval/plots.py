@@ -245,14 +245,23 @@ def curves(cfg: CurvesConfig) -> Path:
     return plot_learning_curves(cfg.runs, cfg.out, cfg.labels or None, cfg.window, cfg.chain, metrics)
 
 
-def sweep(cfg: SweepConfig) -> Path:
-    from dydex.eval.ablate import lambda_of
+def variant_lambda(name: str) -> float | None:
+    """lambda_reg of a `dydex ablate` run by its variant name, None for runs outside the sweep."""
+    if name == "ours":
+        return 0.2
+    if name == "no_human_reg":
+        return 0.0
+    if name.startswith("lambda_"):
+        return float(name.removeprefix("lambda_"))
+    return None
 
+
+def sweep(cfg: SweepConfig) -> Path:
     data = json.loads(Path(cfg.ablation).read_text())
     table = data["table"]
     points = {}
     for name, row in table.items():
-        lam = lambda_of(None, name)
+        lam = variant_lambda(name)
         if lam is not None:
             points[lam] = row
     if len(points) < 2:
