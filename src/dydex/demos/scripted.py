@@ -87,6 +87,12 @@ class ScriptedThrowerConfig:
     """Control steps before the release at which the fingers start to open."""
     followthrough_duration: float = 0.30
     """Seconds of the follow-through, from release to rest."""
+    followthrough_travel: float = 0.08
+    """The follow-through ends at q_r + qdot_r * followthrough_duration * this (joint space): how far
+    the hand carries on after the release (0.08: ~4 cm at 1.5 m/s). A person tossing to their own
+    other hand stops the tossing hand short, out of the catching hand's way; 1/3 carried the palm
+    ~15 cm on toward the catcher, to 0.22-0.25 m from its palm at the catch, and cost the
+    privileged pair 14 points on the unseen objects (docs/experts.md)."""
     brake_time: float = 0.02
     """The follow-through's initial deceleration is qdot_r / brake_time (0.02 s: ~8 g at 1.5 m/s)."""
     joint_cost: tuple[float, float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
@@ -119,6 +125,11 @@ class ScriptedThrowerConfig:
         for name in ("windup_duration", "swing_duration", "flight_time"):
             if getattr(self, name)[0] <= 0:
                 raise ValueError(f"ScriptedThrowerConfig.{name} must be > 0 s, got {getattr(self, name)}")
+        if not 0.0 <= self.followthrough_travel <= 1.0:
+            raise ValueError(
+                "ScriptedThrowerConfig.followthrough_travel must be in [0, 1], "
+                f"got {self.followthrough_travel}"
+            )
         for name in ("followthrough_duration", "brake_time"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ScriptedThrowerConfig.{name} must be > 0 s, got {getattr(self, name)}")
@@ -307,7 +318,7 @@ class ScriptedThrower:
         q_s = q_r - qdot_r * t_plateau
         q_b = np.clip(q_s - qdot_r * t_swing / PEAK_VELOCITY_FACTOR, kin.lo, kin.hi)
         t_ft = cfg.followthrough_duration
-        q_f = np.clip(q_r + qdot_r * t_ft / 3.0, kin.lo, kin.hi)
+        q_f = np.clip(q_r + qdot_r * t_ft * cfg.followthrough_travel, kin.lo, kin.hi)
         zero = np.zeros(ARM_DOF)
         # (q_b, 0, 0) -> (q_s, qdot_r, 0): the first half of a rest-to-rest minimum-jerk motion
         # (exactly so unless q_b was clipped to a joint limit).
