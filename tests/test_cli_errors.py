@@ -14,7 +14,7 @@ from dydex import cli
 from dydex.demos.dataset import LOW_DIM, DemoWriter
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.rl.config import MAPPOConfig, TrainConfig
-from dydex.rl.trainer import _jsonable
+from dydex.serialize import to_jsonable
 
 
 def _objects(path: Path, *entries: dict) -> str:
@@ -32,7 +32,7 @@ def _run_dir(path: Path, checkpoint: bytes) -> str:
         algo=MAPPOConfig(hidden=(8,), lambda_reg=0.0),
         iterations=1,
     )
-    (path / "config.json").write_text(json.dumps(_jsonable(cfg)))
+    (path / "config.json").write_text(json.dumps(to_jsonable(cfg)))
     (path / "checkpoint.pt").write_bytes(checkpoint)
     return str(path)
 

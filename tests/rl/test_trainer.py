@@ -59,6 +59,16 @@ def test_resume_reproduces_the_next_iteration_exactly(tmp_path):
     assert (tmp_path / "killed" / "config.json").exists()
 
 
+def test_checkpoint_history_keeps_every_nth_iteration(tmp_path):
+    run = Trainer(tiny(tmp_path, iterations=4, run_name="hist", keep_checkpoint_every=2)).train()
+    assert sorted(p.name for p in run.glob("checkpoint*")) == [
+        "checkpoint.pt",
+        "checkpoint_2.pt",
+        "checkpoint_4.pt",
+    ]
+    assert torch.load(run / "checkpoint_2.pt", weights_only=False)["iteration"] == 2
+
+
 def test_warm_start_of_chosen_agents_only(tmp_path):
     source = Trainer(tiny(tmp_path, iterations=2, run_name="source", seed=1))
     source.train()

@@ -31,6 +31,8 @@ from typing import Annotated
 import numpy as np
 import tyro
 
+from dydex.serialize import to_jsonable
+
 SCHEMA = "dydex-demos"
 SCHEMA_VERSION = 1
 SOURCES = ("scripted", "teleop")
@@ -89,7 +91,7 @@ class DemoWriter:
             schema_version=SCHEMA_VERSION,
             fps=float(fps),
             image_size=int(image_size or 0),
-            env_config=json.dumps(env_config, default=str),
+            env_config=json.dumps(to_jsonable(env_config)),
             num_episodes=0,
             finalized=False,
             created=time.strftime("%Y-%m-%dT%H:%M:%S"),

@@ -12,7 +12,6 @@ the object's segmentation mask (rendered offline per env: demos are not a hot pa
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -24,6 +23,7 @@ from dydex.demos.dataset import DemoWriter
 from dydex.demos.evaluate import make_env, run_episodes
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.envs.handover import HandoverEnv
+from dydex.serialize import to_jsonable
 from dydex.sim.render import HEAD_CAMERA_GROUPS, FrameRenderer
 
 
@@ -140,7 +140,7 @@ def write_episodes(writer: DemoWriter, episodes, source: str, seed: int) -> None
 
 
 def env_summary(env: HandoverEnv) -> dict:
-    return dataclasses.asdict(env.cfg)
+    return to_jsonable(env.cfg)
 
 
 def record(cfg: RecordConfig) -> Path:
@@ -152,7 +152,7 @@ def record(cfg: RecordConfig) -> Path:
     camera = HeadCamera(env, cfg.image_size) if cfg.render else None
     writer = DemoWriter.create(
         cfg.out,
-        {"env": env_summary(env), "record": dataclasses.asdict(cfg)},
+        {"env": env_summary(env), "record": to_jsonable(cfg)},
         image_size=cfg.image_size if cfg.render else None,
         fps=1.0 / env.step_dt,
         overwrite=cfg.overwrite,

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dydex.eval.plots import variant_lambda
+from dydex.serialize import to_jsonable
 
 VARIANTS = ("ours", "no_multi_agent", "no_human_reg", "no_hybrid", "open_loop")
 LABELS = {
@@ -190,7 +191,7 @@ def ablate(cfg: AblateConfig) -> str:
                 scores[objects] = json.loads(path.read_text())["table"]["average"]
             results.setdefault(name, []).append(scores)
     table = summarise_ablation(results)
-    (out / "ablation.json").write_text(json.dumps({"config": _jsonable(cfg), "table": table}, indent=2))
+    (out / "ablation.json").write_text(json.dumps({"config": to_jsonable(cfg), "table": table}, indent=2))
     (out / "ablation.csv").write_text(ablation_csv(table))
     text = ablation_markdown(table, cfg)
     (out / "ablation.md").write_text(text + "\n")
@@ -245,7 +246,3 @@ def ablation_csv(table: dict[str, dict[str, float]]) -> str:
     for name, row in table.items():
         writer.writerow([name] + [row[k] for k in keys])
     return buf.getvalue()
-
-
-def _jsonable(cfg: AblateConfig) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))

@@ -29,11 +29,12 @@ import torch
 
 from dydex.checkpoints import CheckpointError, candidates, load, require_keys
 from dydex.envs.adapters import joint_observation, split_action
-from dydex.envs.config import EnvConfig, RandomizationConfig, RewardConfig
+from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
 from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures, throw_window
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec, gaussian_kl
+from dydex.serialize import from_jsonable
 
 HUMAN_KEYS = ("jerk_rms", "apex", "curvature", "kl_human")
 """Human-likeness figures, in table order (see `dydex.eval.metrics`)."""
@@ -335,26 +336,13 @@ def run_env_config(checkpoint: Path, randomization: bool = True, **changes) -> E
     """The env config a run trained with (its feature source, action filter, target box, reward,
     randomisation ranges), with `changes` applied, randomisation on or off, and the training
     curriculum off (`catch_start_prob` 0: every episode is a handover)."""
-    run_env = run_config(checkpoint)["env"]
-    fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    kept = {k: v for k, v in run_env.items() if k in fields and k not in ("randomization", "reward")}
-    for k in ("target_low", "target_high", "action_filter"):
-        if isinstance(kept.get(k), list):
-            kept[k] = tuple(kept[k])
-    if isinstance(kept.get("action_filter"), (int, float)):  # one weight for both agents
-        kept["action_filter"] = (float(kept["action_filter"]),) * 2
-    reward_fields = {f.name for f in dataclasses.fields(RewardConfig)}
-    reward = RewardConfig(**{k: v for k, v in run_env.get("reward", {}).items() if k in reward_fields})
-    rand = dataclasses.replace(RandomizationConfig(**_randomization(run_env)), enabled=randomization)
-    return dataclasses.replace(
-        EnvConfig(**kept), reward=reward, randomization=rand, catch_start_prob=0.0, **changes
-    )
-
-
-def _randomization(run_env: dict) -> dict:
-    fields = {f.name for f in dataclasses.fields(RandomizationConfig)}
-    out = {k: v for k, v in run_env.get("randomization", {}).items() if k in fields}
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in out.items()}
+    run_env = dict(run_config(checkpoint)["env"])
+    if isinstance(run_env.get("action_filter"), int | float):  # older runs: one weight for both agents
+        run_env["action_filter"] = (float(run_env["action_filter"]),) * 2
+    # Fields this version no longer has are dropped: what still applies of the run's env is kept.
+    env = from_jsonable(EnvConfig, run_env, "config.json env", strict=False)
+    rand = dataclasses.replace(env.randomization, enabled=randomization)
+    return dataclasses.replace(env, randomization=rand, catch_start_prob=0.0, **changes)
 
 
 def evaluate(cfg: EvalConfig) -> dict:

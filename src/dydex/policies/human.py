@@ -19,8 +19,6 @@ Example:
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -31,6 +29,8 @@ import torch
 from torch import nn
 
 from dydex.envs.layout import DEFAULT_LAYOUT
+from dydex.runs import RunLogger, atomic_save
+from dydex.serialize import to_jsonable, write_json
 
 OBS_DIM = DEFAULT_LAYOUT.human.dim  # o* = (q_throw 13, p_target 3, p_obj 3), `envs.layout`
 ACTION_DIM = DEFAULT_LAYOUT.action["thrower"].dim
@@ -193,6 +193,7 @@ def train_bc(cfg: BCTrainConfig) -> Path:
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
     cfg.out.mkdir(parents=True, exist_ok=True)
+    log = RunLogger(cfg.out, step_key="epoch", tensorboard=False, filename="losses.csv")
     start = time.time()
     bar = tqdm(range(cfg.epochs), desc="bc epochs")
     for epoch in bar:
@@ -206,6 +207,7 @@ def train_bc(cfg: BCTrainConfig) -> Path:
         if (epoch + 1) % cfg.log_every == 0 or epoch == 0 or epoch + 1 == cfg.epochs:
             row = {"epoch": epoch + 1, "train_mse": total / len(x), "val_mse": _mse(policy, x_val, y_val)}
             history.append(row)
+            log.log(epoch + 1, {k: v for k, v in row.items() if k != "epoch"})
             bar.set_postfix(train=f"{row['train_mse']:.4f}", val=f"{row['val_mse']:.4f}")
 
     # sigma: RMS residual on held-out episodes (training ones if there are none), floored.
@@ -214,15 +216,11 @@ def train_bc(cfg: BCTrainConfig) -> Path:
         residual = torch.sqrt(((policy(xs) - ys) ** 2).mean(0))
     policy.std.copy_(residual.clamp_min(cfg.policy.min_std))
 
-    path = cfg.out / CHECKPOINT
-    torch.save(policy.state_dict(), path)
-    with open(cfg.out / "losses.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["epoch", "train_mse", "val_mse"])
-        writer.writeheader()
-        writer.writerows(history)
+    log.close()
+    path = atomic_save(policy.state_dict(), cfg.out / CHECKPOINT)
     resolved = {
-        "train": json.loads(json.dumps(dataclasses.asdict(cfg), default=str)),
-        "policy": dataclasses.asdict(cfg.policy),
+        "train": to_jsonable(cfg),
+        "policy": to_jsonable(cfg.policy),
         "obs_dim": OBS_DIM,
         "action_dim": ACTION_DIM,
         "episodes": {"train": len(train_ids), "val": len(val_ids)},
@@ -232,7 +230,7 @@ def train_bc(cfg: BCTrainConfig) -> Path:
         "std_from": "validation residuals" if len(x_val) else "training residuals",
         "seconds": time.time() - start,
     }
-    (cfg.out / CONFIG).write_text(json.dumps(resolved, indent=2))
+    write_json(cfg.out / CONFIG, resolved)
     return path
 
 

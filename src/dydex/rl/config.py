@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -13,6 +11,17 @@ from typing import Annotated, Any
 import tyro
 
 from dydex.envs.config import EnvConfig, RandomizationConfig
+from dydex.serialize import from_jsonable
+
+__all__ = [
+    "ALGOS",
+    "PROFILES",
+    "MAPPOConfig",
+    "TrainConfig",
+    "from_jsonable",
+    "load_run_config",
+    "resume_changes",
+]
 
 ALGOS = ("mappo", "ppo")
 
@@ -116,6 +125,9 @@ class TrainConfig:
     """Stop after this many seconds of wall-clock (0: no limit); a checkpoint is written at the end."""
     checkpoint_every: int = 25
     """Write a checkpoint every this many iterations (and at the end)."""
+    keep_checkpoint_every: int = 0
+    """Also keep `checkpoint_{iteration}.pt` at every multiple of this many iterations that writes a
+    checkpoint (0: only the latest, `checkpoint.pt`)."""
     log_dir: Path = Path("runs")
     """Parent directory of run directories."""
     run_name: str = ""
@@ -143,6 +155,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.iterations must be >= 0, got {self.iterations}")
         if self.checkpoint_every < 1:
             raise ValueError(f"TrainConfig.checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        if self.keep_checkpoint_every < 0:
+            raise ValueError(
+                f"TrainConfig.keep_checkpoint_every must be >= 0, got {self.keep_checkpoint_every}"
+            )
         if self.time_budget_s < 0:
             raise ValueError(f"TrainConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
         # A resumed run does not warm-start again: its init_from need not exist any more.
@@ -189,41 +205,20 @@ def with_overrides(cfg: TrainConfig, **changes) -> TrainConfig:
 
 # ---------------------------------------------------------------------------- resuming a run
 
-RESUME_OVERRIDES = ("iterations", "time_budget_s", "checkpoint_every", "torch_threads", "env.num_threads")
+RESUME_OVERRIDES = (
+    "iterations",
+    "time_budget_s",
+    "checkpoint_every",
+    "keep_checkpoint_every",
+    "torch_threads",
+    "env.num_threads",
+)
 """Fields a resumed run may change: how long it runs and how often it saves, and threads (the
 results do not depend on them). Every other field must be the run's own for an exact resume."""
 RESUME_IGNORED = ("resume", "run_name", "log_dir", "profile", "init_from", "init_agents")
 """Fields a resumed run does not use: its directory is `resume`, it does not warm-start again."""
 RECORDED = ("world_size", "lambda_reg_effective", "resumed")
 """Keys of config.json that the trainer adds beside the config's fields."""
-
-
-def _value(tp: Any, value: Any, owner: str) -> Any:
-    if dataclasses.is_dataclass(tp):
-        return from_jsonable(tp, value, owner)
-    args = typing.get_args(tp)
-    if typing.get_origin(tp) is tuple:
-        return tuple(value)
-    if tp is Path or (typing.get_origin(tp) in (typing.Union, types.UnionType) and Path in args):
-        return None if value is None else Path(value)
-    return value
-
-
-def from_jsonable(cls: type, data: dict, owner: str = "") -> Any:
-    """The dataclass `cls` from its JSON form (`trainer._jsonable`): lists become tuples, strings
-    paths, nested dicts dataclasses; fields missing from `data` keep their defaults. A key that is
-    no field of `cls` raises ValueError (a config written by another version of dydex)."""
-    owner = owner or cls.__name__
-    if not isinstance(data, dict):
-        raise ValueError(f"{owner} must be a JSON object of {cls.__name__} fields, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ValueError(
-            f"{owner}: {unknown} are not {cls.__name__} fields (allowed: {', '.join(sorted(names))})"
-        )
-    return cls(**{k: _value(hints[k], v, f"{owner}.{k}") for k, v in data.items()})
 
 
 def load_run_config(run_dir: str | Path) -> TrainConfig:

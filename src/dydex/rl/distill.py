@@ -22,10 +22,6 @@ are written atomically; running the same command again continues from the last f
 from __future__ import annotations
 
 import copy
-import csv
-import dataclasses
-import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +30,8 @@ import numpy as np
 import torch
 
 from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.runs import RunLogger, atomic_write, save_checkpoint
+from dydex.serialize import to_jsonable, write_json
 
 
 @dataclass
@@ -186,6 +184,8 @@ class Distiller:
         cfg = self.cfg
         start = time.perf_counter() - self.elapsed
         bar = tqdm(total=cfg.rounds, initial=self.round, desc="DAgger rounds", dynamic_ncols=True)
+        # Rows past the last saved round (a run killed between its log and its save) are dropped.
+        self.logger = RunLogger(self.out, step_key="round", tensorboard=False, keep_until=self.round)
         while self.round < cfg.rounds:
             beta = cfg.beta_decay**self.round
             stats = self.collect(beta)
@@ -193,43 +193,31 @@ class Distiller:
             self.round += 1
             self.elapsed = time.perf_counter() - start
             row = {
-                "round": self.round,
                 "beta": beta,
                 "samples": sum(len(x) for x in self.data["thrower_obs"]),
                 "wall_clock_s": self.elapsed,
             }
             row |= stats | losses
-            self._log(row)
+            self.logger.log(self.round, row)
             self._save()
             bar.update(1)
             bar.set_postfix(mse=f"{losses['catcher_mse_final']:.4f}", hit=f"{stats['hit_rate']:.2f}")
             if cfg.time_budget_s and self.elapsed >= cfg.time_budget_s:
                 break
         bar.close()
+        self.logger.close()
         return self.out
 
     # ------------------------------------------------------------------ files
 
-    def _log(self, row: dict) -> None:
-        path = self.out / "progress.csv"
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
-
     def _save(self) -> None:
         config = copy.deepcopy(self.teacher_config)
-        config["env"] = json.loads(json.dumps(dataclasses.asdict(self.env.cfg), default=str))
-        config["distill"] = json.loads(json.dumps(dataclasses.asdict(self.cfg), default=str))
+        config["env"] = to_jsonable(self.env.cfg)
+        config["distill"] = to_jsonable(self.cfg)
         config["profile"] = f"dagger from {self.cfg.teacher}"
-        (self.out / "config.json").write_text(json.dumps(config, indent=2))
+        write_json(self.out / "config.json", config)
         data = {k: np.concatenate(v) for k, v in self.data.items()}
-        tmp = self.out / "dataset.npz.tmp"
-        with tmp.open("wb") as f:
-            np.savez(f, **data)
-        os.replace(tmp, self.out / "dataset.npz")
+        atomic_write(self.out / "dataset.npz", lambda f: np.savez(f, **data))
         ckpt = {
             "agents": {a: self.student[a].state_dict() for a in AGENTS},
             "optimizers": {a: o.state_dict() for a, o in self.optimizers.items()},
@@ -239,9 +227,7 @@ class Distiller:
             "generator": self.generator.get_state(),
             "env": self.env.state_dict(),
         }
-        tmp = self.out / "checkpoint.pt.tmp"
-        torch.save(ckpt, tmp)
-        os.replace(tmp, self.out / "checkpoint.pt")
+        save_checkpoint(ckpt, self.out)
 
     def _load(self) -> None:
         from dydex.checkpoints import load

@@ -16,8 +16,6 @@ progress and writes a checkpoint first; a second signal exits at once (the last 
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import json
 import os
 import signal
@@ -35,20 +33,10 @@ from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
 from dydex.rl import distributed as dist
 from dydex.rl.config import TrainConfig, resume_changes
 from dydex.rl.mappo import Agent, AgentSpec, Batch, compute_advantages, update
+from dydex.runs import CHECKPOINT, RunLogger, save_checkpoint
+from dydex.serialize import to_jsonable, write_json
 
 TASK = "handover"
-
-
-def _jsonable(obj):
-    if dataclasses.is_dataclass(obj):
-        return {k: _jsonable(v) for k, v in dataclasses.asdict(obj).items()}
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 class TrainingStopped(Exception):
@@ -165,21 +153,21 @@ class Trainer:
             if self.rank == 0 and self.resume_changes:
                 # The budget changed on resume: config.json says what the run now is, and since when.
                 saved = json.loads((run_dir / "config.json").read_text())
-                resolved = _jsonable(cfg) | {
+                resolved = to_jsonable(cfg) | {
                     k: saved[k] for k in ("world_size", "lambda_reg_effective") if k in saved
                 }
                 resolved["resume"] = saved.get("resume")
-                resolved["resumed"] = saved.get("resumed", []) + [{"changes": _jsonable(self.resume_changes)}]
-                tmp = run_dir / "config.json.tmp"
-                tmp.write_text(json.dumps(resolved, indent=2))
-                os.replace(tmp, run_dir / "config.json")
+                resolved["resumed"] = saved.get("resumed", []) + [
+                    {"changes": to_jsonable(self.resume_changes)}
+                ]
+                write_json(run_dir / "config.json", resolved)
             return run_dir
         name = cfg.run_name or f"{TASK}__{cfg.profile}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = Path(cfg.log_dir) / name
         if self.rank == 0:
             run_dir.mkdir(parents=True, exist_ok=True)
-            resolved = _jsonable(cfg) | {"world_size": self.world, "lambda_reg_effective": self.lambda_reg}
-            (run_dir / "config.json").write_text(json.dumps(resolved, indent=2))
+            resolved = to_jsonable(cfg) | {"world_size": self.world, "lambda_reg_effective": self.lambda_reg}
+            write_json(run_dir / "config.json", resolved)
         return run_dir
 
     # ------------------------------------------------------------------ acting
@@ -355,13 +343,13 @@ class Trainer:
         }
 
     def save(self) -> Path:
-        """Write `checkpoint.pt` atomically (rank 0; other ranks' env states are not kept)."""
-        path = self.run_dir / "checkpoint.pt"
-        if self.rank == 0:
-            tmp = path.with_suffix(".pt.tmp")
-            torch.save(self.checkpoint_state(), tmp)
-            os.replace(tmp, path)
-        return path
+        """Write `checkpoint.pt` atomically, and `checkpoint_{iteration}.pt` every
+        `keep_checkpoint_every` iterations (rank 0; other ranks' env states are not kept)."""
+        if self.rank != 0:
+            return self.run_dir / CHECKPOINT
+        return save_checkpoint(
+            self.checkpoint_state(), self.run_dir, self.iteration, self.cfg.keep_checkpoint_every
+        )
 
     def load(self, path: Path) -> None:
         ckpt = load(path, "TrainConfig.resume: checkpoint")
@@ -402,7 +390,7 @@ class Trainer:
         cfg = self.cfg
         if cfg.resume is not None:
             self.load(Path(cfg.resume) / "checkpoint.pt")
-        logger = _Logger(self.run_dir, keep_until=self.iteration) if self.rank == 0 else None
+        logger = RunLogger(self.run_dir, keep_until=self.iteration) if self.rank == 0 else None
         bar = tqdm(total=cfg.iterations, initial=self.iteration, disable=self.rank != 0, dynamic_ncols=True)
         start = time.perf_counter() - self.elapsed
         while self.iteration < cfg.iterations:
@@ -451,41 +439,6 @@ class Trainer:
         if logger is not None:
             logger.close()
         self.save()
-
-
-class _Logger:
-    """TensorBoard events and a CSV with one row per iteration."""
-
-    def __init__(self, run_dir: Path, keep_until: int = 0) -> None:
-        """`keep_until`: on resume, the checkpoint's iteration; rows logged after it (by the killed
-        run, past its last checkpoint) are dropped, since they are about to be run again."""
-        from torch.utils.tensorboard import SummaryWriter
-
-        self.writer = SummaryWriter(str(run_dir), purge_step=keep_until + 1 if keep_until else None)
-        self.path = run_dir / "progress.csv"
-        self._fields: list[str] | None = None
-        if self.path.exists():
-            with self.path.open() as f:
-                rows = list(csv.reader(f))
-            if rows:
-                self._fields = rows[0]
-                kept = [r for r in rows[1:] if r and int(float(r[0])) <= keep_until]
-                with self.path.open("w", newline="") as f:
-                    csv.writer(f).writerows([rows[0], *kept])
-
-    def log(self, iteration: int, metrics: dict[str, float]) -> None:
-        for k, v in metrics.items():
-            self.writer.add_scalar(k, v, iteration)
-        row = {"iteration": iteration} | metrics
-        if self._fields is None:
-            self._fields = list(row)
-            with self.path.open("w", newline="") as f:
-                csv.DictWriter(f, self._fields).writeheader()
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self._fields, extrasaction="ignore").writerow(row)
-
-    def close(self) -> None:
-        self.writer.close()
 
 
 def train(cfg: TrainConfig) -> Path:
