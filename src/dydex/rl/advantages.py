@@ -60,4 +60,5 @@ def hybrid_advantage(
 ) -> torch.Tensor:
     """A_hybrid = A_GAE + beta1 A_I + beta2 A_N, A_N ~ N(0, 1) (Eq. 14). Shape: (T, num_envs)."""
     noise = torch.randn(gae_advantages.shape, generator=generator, dtype=gae_advantages.dtype)
+    noise = noise.to(gae_advantages.device)  # drawn on the CPU generator: the same numbers on any device
     return gae_advantages + beta1 * internal_advantage(values, next_values, terminated) + beta2 * noise

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
+import torch
 import tyro
 
 from dydex.envs.config import EnvConfig, RandomizationConfig
@@ -144,7 +145,8 @@ class TrainConfig:
     init_agents: tuple[str, ...] = ()
     """Which agents `init_from` warm-starts (empty: all); the others start fresh."""
     device: str = "cpu"
-    """torch device."""
+    """torch device of the networks and the rollouts ("cpu", "cuda", "cuda:1"); under torchrun it
+    also picks the backend (nccl for cuda, gloo for cpu), and a bare "cuda" is each rank's own GPU."""
     torch_threads: int = 0
     """torch intra-op threads (0: torch's default)."""
 
@@ -161,6 +163,12 @@ class TrainConfig:
             )
         if self.time_budget_s < 0:
             raise ValueError(f"TrainConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+        try:
+            torch.device(self.device)
+        except RuntimeError:
+            raise ValueError(
+                f"TrainConfig.device must be a torch device (cpu, cuda, cuda:1), got {self.device!r}"
+            ) from None
         # A resumed run does not warm-start again: its init_from need not exist any more.
         if self.init_from is not None and self.resume is None and not Path(self.init_from).is_file():
             raise ValueError(f"TrainConfig.init_from: no such checkpoint file {self.init_from}")

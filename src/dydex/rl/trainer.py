@@ -90,7 +90,8 @@ class Trainer:
     """One training run (one process of it, under torchrun)."""
 
     def __init__(self, cfg: TrainConfig) -> None:
-        self.rank, self.world = dist.setup()
+        self.device = dist.resolve_device(cfg.device)  # the networks' and rollouts' device
+        self.rank, self.world = dist.setup(self.device)
         self.cfg = cfg
         # On resume: refuse any setting that is not the run's own, except the budget (see TrainConfig.resume).
         self.resume_changes = resume_changes(cfg) if cfg.resume is not None else {}
@@ -106,7 +107,7 @@ class Trainer:
         else:
             obs_dim = sum(env.observation_spaces[a].shape[0] for a in AGENTS)
             specs = [AgentSpec("agent", obs_dim, 26, state_dim)]
-        self.agents = {s.name: Agent(s, algo) for s in specs}
+        self.agents = {s.name: Agent(s, algo).to(self.device) for s in specs}
         if cfg.init_from is not None and cfg.resume is None:
             blob = load(cfg.init_from, "TrainConfig.init_from")
             require_keys(blob, ("agents",), cfg.init_from, "TrainConfig.init_from")
@@ -129,7 +130,7 @@ class Trainer:
         if algo.lambda_reg > 0 and algo.human_policy is not None:
             from dydex.policies.human import load_human_policy
 
-            self.human = load_human_policy(algo.human_policy)
+            self.human = load_human_policy(algo.human_policy).to(self.device)
         elif algo.lambda_reg > 0:
             self.lambda_reg = 0.0
             self._say("human regularisation off: lambda_reg > 0 but no --algo.human-policy checkpoint given")
@@ -174,13 +175,16 @@ class Trainer:
 
     def _agent_obs(self, obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         if self.cfg.algo.algo == "mappo":
-            return {a: torch.as_tensor(obs[a], dtype=torch.float32) for a in AGENTS}
-        return {"agent": torch.as_tensor(joint_observation(obs), dtype=torch.float32)}
+            return {a: self._tensor(obs[a]) for a in AGENTS}
+        return {"agent": self._tensor(joint_observation(obs))}
+
+    def _tensor(self, x: np.ndarray, dtype=torch.float32) -> torch.Tensor:
+        return torch.as_tensor(x, dtype=dtype, device=self.device)
 
     def _env_actions(self, actions: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
         if self.cfg.algo.algo == "mappo":
-            return {a: actions[a].numpy().astype(np.float64) for a in AGENTS}
-        return split_action(actions["agent"].numpy().astype(np.float64))
+            return {a: actions[a].cpu().numpy().astype(np.float64) for a in AGENTS}
+        return split_action(actions["agent"].cpu().numpy().astype(np.float64))
 
     def collect(self) -> tuple[dict, dict]:
         """One rollout of T steps. Returns per-agent tensors (T, N, ...) and episode statistics."""
@@ -198,12 +202,14 @@ class Trainer:
         for _ in range(T):
             t0 = time.perf_counter()
             obs_t = self._agent_obs(self._obs)
-            state = torch.as_tensor(env.state(), dtype=torch.float32)
+            state = self._tensor(env.state())
             actions = {}
             with torch.no_grad():
                 for a in names:
                     d = self.agents[a].actor.distribution(obs_t[a])
-                    act = d.loc + d.scale * torch.randn(d.loc.shape, generator=self.generator)
+                    # Drawn on the CPU generator: the same samples on any device.
+                    noise = torch.randn(d.loc.shape, generator=self.generator).to(self.device)
+                    act = d.loc + d.scale * noise
                     actions[a] = act
                     buf[a]["obs"].append(obs_t[a])
                     buf[a]["actions"].append(act)
@@ -216,10 +222,10 @@ class Trainer:
             if done.any():
                 nxt[done] = info["final_state"][done]
             states.append(state)
-            next_states.append(torch.as_tensor(nxt, dtype=torch.float32))
-            rewards.append(torch.as_tensor(rew["thrower"], dtype=torch.float32))
-            terms.append(torch.as_tensor(term["thrower"]))
-            truncs.append(torch.as_tensor(trunc["thrower"]))
+            next_states.append(self._tensor(nxt))
+            rewards.append(self._tensor(rew["thrower"]))
+            terms.append(self._tensor(term["thrower"], torch.bool))
+            truncs.append(self._tensor(trunc["thrower"], torch.bool))
             self._episode_return += rew["thrower"]
             if done.any():
                 # Curriculum episodes that started with the object in the catcher's palm are not
@@ -333,8 +339,9 @@ class Trainer:
             "iteration": self.iteration,
             "samples": self.samples,
             "elapsed": self.elapsed,
-            "agents": {a: ag.state_dict() for a, ag in self.agents.items()},
-            "optimizers": {a: ag.optimizer.state_dict() for a, ag in self.agents.items()},
+            # On the CPU whatever the device: any machine reads the checkpoint.
+            "agents": {a: _to_cpu(ag.state_dict()) for a, ag in self.agents.items()},
+            "optimizers": {a: _to_cpu(ag.optimizer.state_dict()) for a, ag in self.agents.items()},
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
             "env": self.env.state_dict(),
@@ -439,6 +446,17 @@ class Trainer:
         if logger is not None:
             logger.close()
         self.save()
+
+
+def _to_cpu(tree):
+    """A state dict (nested dicts and lists of tensors) with every tensor on the CPU."""
+    if isinstance(tree, torch.Tensor):
+        return tree.cpu()
+    if isinstance(tree, dict):
+        return {k: _to_cpu(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(_to_cpu(v) for v in tree)
+    return tree
 
 
 def train(cfg: TrainConfig) -> Path:
