@@ -3,13 +3,12 @@
 `SimBackend` (`dydex.sim.backend`) is the contract an env relies on; `BatchedSim` (CPU) implements it.
 """
 
-from dydex.sim.backend import SimBackend, make_backend, register_backend
+from dydex.sim.backend import SimBackend, make_backend, register_backend, step_reproduces
 from dydex.sim.batched import (
     DEFAULT_BIND,
     STATE_SPEC,
     UNSTABLE_WARNINGS,
     BatchedSim,
-    step_reproduces,
 )
 from dydex.sim.contacts import (
     CONTACT_FIELDS,

@@ -122,3 +122,19 @@ def make_backend(
     if isinstance(factory, str):
         factory = _resolve(factory)
     return factory(model, num_envs, num_threads, bind=bind)
+
+
+def step_reproduces(sim: SimBackend, ctrl: npt.ArrayLike | None = None, nstep: int = 1) -> np.ndarray:
+    """Check bit-exact determinism: does repeating a step from the same state give the same state?
+
+    Steps once, restores the state saved before, steps again with the same `ctrl`, and compares
+    the two resulting full states bitwise (so NaN == NaN and 0.0 != -0.0). Leaves `sim` after the
+    second step. Shape of the result: (num_envs,), bool.
+    """
+    before = sim.get_state()
+    sim.step(ctrl, nstep)
+    first = sim.get_state()
+    sim.set_state(before)
+    sim.step(ctrl, nstep)
+    second = sim.get_state()
+    return (first.view(np.uint64) == second.view(np.uint64)).all(axis=1)

@@ -35,7 +35,7 @@ import mujoco.batch
 import numpy as np
 import numpy.typing as npt
 
-from dydex.sim.contacts import Contact, ContactSensorLayout, contact_list, contact_sensor_layout
+from dydex.sim.contacts import Contact, ContactReadout, ContactSensorLayout, contact_list
 
 EnvIds = npt.ArrayLike | None
 
@@ -78,7 +78,7 @@ UNSTABLE_WARNINGS: tuple[mujoco.mjtWarning, ...] = (
 _UNSTABLE_IDS = np.array([int(w) for w in UNSTABLE_WARNINGS])
 
 
-class BatchedSim:
+class BatchedSim(ContactReadout):
     """N copies of one MjModel stepped together on CPU threads, with per-env model parameters.
 
     Args:
@@ -351,41 +351,6 @@ class BatchedSim:
         """Message of the engine error recorded for environment `env` since its last reset, or ''."""
         return self._errors.get(int(env), "")
 
-    # ------------------------------------------------------------------ contacts
-
-    def contact_layout(self, name: str) -> ContactSensorLayout:
-        """The sensordata layout of contact sensor `name` (cached)."""
-        layout = self._contact_layouts.get(name)
-        if layout is None:
-            layout = contact_sensor_layout(self.model, name)
-            self._contact_layouts[name] = layout
-        return layout
-
-    def contact_data(self, name: str, field: str) -> np.ndarray:
-        """Field `field` of contact sensor `name` in every slot. Shape: (num_envs, num, size). A copy."""
-        return self.sensordata[:, self.contact_layout(name).field_index(field)]
-
-    def contact_count(self, name: str) -> np.ndarray:
-        """Number of contacts matching sensor `name` (0 if none). Shape: (num_envs,), int."""
-        return self.contact_data(name, "found")[:, 0, 0].astype(np.int64)
-
-    def contact_found(self, name: str) -> np.ndarray:
-        """Whether any contact matches sensor `name`. Shape: (num_envs,), bool.
-
-        A sensor reporting only position-stage data (found, dist, pos, normal, tangent) describes the
-        current state; one that also reports force, torque or velocities is evaluated with the other
-        acceleration-stage outputs, on the last substep's contacts. With `current_derived=False`,
-        every sensor describes the state before the last substep.
-        """
-        return self.contact_data(name, "found")[:, 0, 0] > 0
-
-    def contact_force(self, name: str) -> np.ndarray:
-        """Contact force in N, contact frame (normal from side 1 to 2, tangents). Shape: (num_envs, num, 3).
-
-        Slots without a contact are zero; with reduce="netforce" the single slot is in the world frame.
-        """
-        return self.contact_data(name, "force")
-
     def contacts(self, env: int) -> list[Contact]:
         """The full contact list of one environment at its current state. Slow: debugging only.
 
@@ -476,19 +441,3 @@ class BatchedSim:
             f"BatchedSim(num_envs={self.num_envs}, num_threads={self.num_threads}, nq={self.model.nq}, "
             f"nv={self.model.nv}, nu={self.model.nu}, persistent={self.persistent})"
         )
-
-
-def step_reproduces(sim: BatchedSim, ctrl: npt.ArrayLike | None = None, nstep: int = 1) -> np.ndarray:
-    """Check bit-exact determinism: does repeating a step from the same state give the same state?
-
-    Steps once, restores the state saved before, steps again with the same `ctrl`, and compares
-    the two resulting full states bitwise (so NaN == NaN and 0.0 != -0.0). Leaves `sim` after the
-    second step. Shape of the result: (num_envs,), bool.
-    """
-    before = sim.get_state()
-    sim.step(ctrl, nstep)
-    first = sim.get_state()
-    sim.set_state(before)
-    sim.step(ctrl, nstep)
-    second = sim.get_state()
-    return (first.view(np.uint64) == second.view(np.uint64)).all(axis=1)

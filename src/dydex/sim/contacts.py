@@ -205,3 +205,45 @@ def contact_list(model: mujoco.MjModel, data: mujoco.MjData) -> list[Contact]:
 
 def _geom_name(model: mujoco.MjModel, geom: int) -> str:
     return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom) or f"geom{geom}"
+
+
+class ContactReadout:
+    """Batched reads of contact sensors, for a batch of simulations with `model`, a (num_envs,
+    nsensordata) `sensordata` and a `_contact_layouts` cache (`BatchedSim`)."""
+
+    model: mujoco.MjModel
+    sensordata: np.ndarray
+    _contact_layouts: dict[str, ContactSensorLayout]
+
+    def contact_layout(self, name: str) -> ContactSensorLayout:
+        """The sensordata layout of contact sensor `name` (cached)."""
+        layout = self._contact_layouts.get(name)
+        if layout is None:
+            layout = contact_sensor_layout(self.model, name)
+            self._contact_layouts[name] = layout
+        return layout
+
+    def contact_data(self, name: str, field: str) -> np.ndarray:
+        """Field `field` of contact sensor `name` in every slot. Shape: (num_envs, num, size). A copy."""
+        return self.sensordata[:, self.contact_layout(name).field_index(field)]
+
+    def contact_count(self, name: str) -> np.ndarray:
+        """Number of contacts matching sensor `name` (0 if none). Shape: (num_envs,), int."""
+        return self.contact_data(name, "found")[:, 0, 0].astype(np.int64)
+
+    def contact_found(self, name: str) -> np.ndarray:
+        """Whether any contact matches sensor `name`. Shape: (num_envs,), bool.
+
+        A sensor reporting only position-stage data (found, dist, pos, normal, tangent) describes the
+        current state; one that also reports force, torque or velocities is evaluated with the other
+        acceleration-stage outputs, on the last substep's contacts. With `current_derived=False`,
+        every sensor describes the state before the last substep.
+        """
+        return self.contact_data(name, "found")[:, 0, 0] > 0
+
+    def contact_force(self, name: str) -> np.ndarray:
+        """Contact force in N, contact frame (normal from side 1 to 2, tangents). Shape: (num_envs, num, 3).
+
+        Slots without a contact are zero; with reduce="netforce" the single slot is in the world frame.
+        """
+        return self.contact_data(name, "force")
