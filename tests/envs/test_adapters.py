@@ -141,14 +141,19 @@ def test_joint_observation_and_split_action() -> None:
 
 def test_single_agent_shapes() -> None:
     env = SingleAgentHandoverEnv(_cfg(num_envs=3), seed=0)
-    assert env.observation_space.shape == (88,) and env.action_space.shape == (26,)
+    assert env.possible_agents == ("agent",)
+    assert env.observation_spaces["agent"].shape == (88,) and env.action_spaces["agent"].shape == (26,)
     obs = env.reset(seed=0)
-    assert obs.shape == (3, *env.observation_space.shape)
-    obs, reward, terminated, truncated, info = env.step(np.zeros((3, 26)))
-    assert obs.shape == (3, 88) and reward.shape == terminated.shape == truncated.shape == (3,)
+    assert set(obs) == {"agent"} and obs["agent"].shape == (3, 88)
+    obs, reward, terminated, truncated, info = env.step({"agent": np.zeros((3, 26))})
+    assert obs["agent"].shape == (3, 88)
+    assert reward["agent"].shape == terminated["agent"].shape == truncated["agent"].shape == (3,)
     assert env.state().shape == (3, *env.state_space.shape)
-    with pytest.raises(ValueError):
-        env.step(np.zeros((3, 13)))
+    np.testing.assert_array_equal(env.last_obs["agent"], obs["agent"])
+    with pytest.raises(ValueError, match=r"actions\['agent'\] must have shape \(3, 26\)"):
+        env.step({"agent": np.zeros((3, 13))})
+    with pytest.raises(KeyError, match="exactly the agents"):
+        env.step({"thrower": np.zeros((3, 13)), "catcher": np.zeros((3, 13))})
     env.close()
 
 
@@ -156,19 +161,19 @@ def test_single_agent_step_equals_multi_agent_step() -> None:
     n = 4
     single = SingleAgentHandoverEnv(_cfg(num_envs=n), seed=0)
     multi = HandoverEnv(_cfg(num_envs=n), seed=0)
-    obs = single.reset(seed=11)
+    obs = single.reset(seed=11)["agent"]
     ref = multi.reset(seed=11)
     np.testing.assert_array_equal(obs, np.concatenate([ref["thrower"], ref["catcher"]], axis=1))
     rng = np.random.default_rng(1)
     finals = 0
     for _ in range(60):
         action = rng.uniform(-1.0, 1.0, (n, 26))
-        obs, reward, terminated, truncated, info = single.step(action)
+        obs, reward, terminated, truncated, info = single.step({"agent": action})
         ref, r, te, tr, ref_info = multi.step({"thrower": action[:, :13], "catcher": action[:, 13:]})
-        np.testing.assert_array_equal(obs, np.concatenate([ref["thrower"], ref["catcher"]], axis=1))
-        np.testing.assert_array_equal(reward, r["thrower"])
-        np.testing.assert_array_equal(terminated, te["thrower"])
-        np.testing.assert_array_equal(truncated, tr["thrower"])
+        np.testing.assert_array_equal(obs["agent"], np.concatenate([ref["thrower"], ref["catcher"]], axis=1))
+        np.testing.assert_array_equal(reward["agent"], r["thrower"])
+        np.testing.assert_array_equal(terminated["agent"], te["thrower"])
+        np.testing.assert_array_equal(truncated["agent"], tr["thrower"])
         np.testing.assert_array_equal(single.state(), multi.state())
         assert ("final_obs" in info) == ("final_obs" in ref_info)
         if "final_obs" in info:
@@ -176,7 +181,7 @@ def test_single_agent_step_equals_multi_agent_step() -> None:
             joint = np.concatenate(
                 [ref_info["final_obs"]["thrower"], ref_info["final_obs"]["catcher"]], axis=1
             )
-            np.testing.assert_array_equal(info["final_obs"], joint)
+            np.testing.assert_array_equal(info["final_obs"]["agent"], joint)
     assert finals > 0
 
 
@@ -222,7 +227,7 @@ def test_make_env() -> None:
     env = make_env(ENV_ID, num_envs=2, objects="cube", num_threads=1)
     assert isinstance(env, HandoverEnv) and env.num_envs == 2
     single = make_env(ENV_ID, multi_agent=False, num_envs=2, objects="cube", num_threads=1)
-    assert isinstance(single, SingleAgentHandoverEnv) and single.reset(seed=0).shape == (2, 88)
+    assert isinstance(single, SingleAgentHandoverEnv) and single.reset(seed=0)["agent"].shape == (2, 88)
     with pytest.raises(KeyError):
         make_env("dydex/Nope-v0")
 

@@ -22,6 +22,6 @@ cfg = TrainConfig(
 )
 trainer = Trainer(cfg)
 trainer.train()
-state = {f"{a}.{k}": v for a, ag in trainer.agents.items() for k, v in ag.state_dict().items()}
+state = {f"{a}.{k}": v for a, ag in trainer.algorithm.agents.items() for k, v in ag.state_dict().items()}
 torch.save(state, out / f"rank{trainer.rank}.pt")
 torch.save(torch.as_tensor(trainer._obs["thrower"]), out / f"obs{trainer.rank}.pt")

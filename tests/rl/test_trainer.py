@@ -35,7 +35,8 @@ def tiny(tmp_path, **kw) -> TrainConfig:
 
 
 def _params(trainer):
-    return {f"{a}.{k}": v.clone() for a, ag in trainer.agents.items() for k, v in ag.state_dict().items()}
+    agents = trainer.algorithm.agents
+    return {f"{a}.{k}": v.clone() for a, ag in agents.items() for k, v in ag.state_dict().items()}
 
 
 def test_resume_reproduces_the_next_iteration_exactly(tmp_path):
@@ -77,10 +78,12 @@ def test_warm_start_of_chosen_agents_only(tmp_path):
     warm = Trainer(
         tiny(tmp_path, iterations=0, run_name="warm", seed=2, init_from=ckpt, init_agents=("thrower",))
     )
-    for k, v in source.agents["thrower"].state_dict().items():
-        assert torch.equal(warm.agents["thrower"].state_dict()[k], v), k
-    for k, v in fresh.agents["catcher"].state_dict().items():
-        assert torch.equal(warm.agents["catcher"].state_dict()[k], v), k  # as initialised, not loaded
+    for k, v in source.algorithm.agents["thrower"].state_dict().items():
+        assert torch.equal(warm.algorithm.agents["thrower"].state_dict()[k], v), k
+    for k, v in fresh.algorithm.agents["catcher"].state_dict().items():
+        assert torch.equal(warm.algorithm.agents["catcher"].state_dict()[k], v), (
+            k
+        )  # as initialised, not loaded
     try:
         Trainer(tiny(tmp_path, iterations=0, run_name="bad", init_from=ckpt, init_agents=("pitcher",)))
     except ValueError as e:
@@ -99,9 +102,9 @@ def test_curriculum_episodes_are_left_out_of_the_rates(tmp_path):
         episode_length_s=0.1,
         randomization=RandomizationConfig(enabled=False),
     )
-    _, stats = Trainer(tiny(tmp_path, iterations=1, run_name="curriculum", env=env)).collect()
+    stats = Trainer(tiny(tmp_path, iterations=1, run_name="curriculum", env=env)).collect()
     assert stats["episodes"]["count"] == 0
-    _, stats = Trainer(
+    stats = Trainer(
         tiny(tmp_path, iterations=1, run_name="plain", env=dataclasses.replace(env, catch_start_prob=0.0))
     ).collect()
     assert stats["episodes"]["count"] >= 8  # 16 steps of 6-step episodes: every env finished one
@@ -185,8 +188,8 @@ def test_sigterm_writes_a_checkpoint_and_the_bare_resume_goes_on_exactly(tmp_pat
     full.train()
     learn = Trainer.learn
 
-    def learn_then_signal(self, rollout):
-        out = learn(self, rollout)
+    def learn_then_signal(self):
+        out = learn(self)
         if self.iteration == 1:  # during the second iteration
             signal.raise_signal(signal.SIGTERM)
         return out

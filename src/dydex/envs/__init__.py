@@ -10,13 +10,13 @@ from dydex.envs.adapters import (
     UNSEEN_ENV_ID,
     HandoverGymEnv,
     HandoverParallelEnv,
-    SingleAgentHandoverEnv,
     make_env,
     register_envs,
 )
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import HandoverEnv
 from dydex.envs.rewards import RewardConfig
+from dydex.envs.single_agent import SingleAgentHandoverEnv
 
 # Idempotent: ids already in Gymnasium's registry (a re-import, a reload) are skipped.
 register_envs()

@@ -1,9 +1,9 @@
 """The handover task behind standard interfaces: PettingZoo (two agents), batched single-agent, Gymnasium.
 
 * `HandoverParallelEnv`: one episode at a time, `pettingzoo.ParallelEnv` (thrower, catcher).
-* `SingleAgentHandoverEnv`: batched like `HandoverEnv`, one agent drives both arms (the paper's
-  "w/o multi-agent" ablation): observation = thrower's (24) ++ catcher's (64) = 88, action =
-  thrower's (13) ++ catcher's (13) = 26.
+* `SingleAgentHandoverEnv` (`envs.single_agent`): batched like `HandoverEnv`, one agent "agent"
+  drives both arms (the paper's "w/o multi-agent" ablation): observation = thrower's (24) ++
+  catcher's (64) = 88, action = thrower's (13) ++ catcher's (13) = 26.
 * `HandoverGymEnv`: the same single agent, one episode at a time, `gymnasium.Env`.
 
 The one-episode adapters keep one `HandoverEnv(num_envs=1)` per selected object and draw the
@@ -31,7 +31,21 @@ from pettingzoo import ParallelEnv
 
 from dydex.assets.objects import CATALOGUE, ObjectSpec, resolve_objects
 from dydex.envs.config import EnvConfig
-from dydex.envs.handover import ACTION_DIM, AGENTS, FAILURES, HandoverEnv
+from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
+from dydex.envs.single_agent import SingleAgentHandoverEnv, joint_observation, split_action
+
+__all__ = [
+    "ENV_ID",
+    "TASKS",
+    "UNSEEN_ENV_ID",
+    "HandoverGymEnv",
+    "HandoverParallelEnv",
+    "SingleAgentHandoverEnv",
+    "joint_observation",
+    "make_env",
+    "register_envs",
+    "split_action",
+]
 
 ENV_ID = "dydex/Handover-v0"
 UNSEEN_ENV_ID = "dydex/Handover-Unseen-v0"
@@ -40,21 +54,6 @@ TASKS: dict[str, dict[str, Any]] = {ENV_ID: {"objects": "train"}, UNSEEN_ENV_ID:
 
 RENDER_SIZE = (480, 640)  # (height, width) of `render()` frames, within the scene's offscreen buffer
 RENDER_CAMERA = "external"
-
-
-def joint_observation(obs: dict[str, np.ndarray]) -> np.ndarray:
-    """Both agents' observations side by side, thrower first. Shape: (..., 24 + 64)."""
-    return np.concatenate([obs[a] for a in AGENTS], axis=-1)
-
-
-def split_action(action: np.ndarray) -> dict[str, np.ndarray]:
-    """A joint action (..., 26) as per-agent actions (..., 13): first 13 thrower, last 13 catcher."""
-    action = np.asarray(action, dtype=np.float64)
-    if action.shape[-1:] != (len(AGENTS) * ACTION_DIM,):
-        raise ValueError(
-            f"a joint action must end in {len(AGENTS) * ACTION_DIM} entries, got shape {action.shape}"
-        )
-    return {a: action[..., i * ACTION_DIM : (i + 1) * ACTION_DIM] for i, a in enumerate(AGENTS)}
 
 
 def _check_render_mode(mode: str | None, modes: list[str]) -> str | None:
@@ -66,58 +65,6 @@ def _check_render_mode(mode: str | None, modes: list[str]) -> str | None:
 def make_config(cfg: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
     """`cfg` (default EnvConfig()) with the given fields replaced."""
     return replace(cfg or EnvConfig(), **overrides)
-
-
-# ---------------------------------------------------------------------------------------- batched
-
-
-class SingleAgentHandoverEnv:
-    """One agent controls both arms of a batched `HandoverEnv` (ablation "w/o multi-agent").
-
-    Args:
-        cfg: the environment config (num_envs, objects, ...).
-        seed: seed of the inner env's generator.
-    """
-
-    def __init__(self, cfg: EnvConfig | None = None, seed: int = 0) -> None:
-        self.env = HandoverEnv(cfg, seed)
-        self.cfg = self.env.cfg
-        self.num_envs = self.env.num_envs
-        dim = sum(self.env.observation_spaces[a].shape[0] for a in AGENTS)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float64)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(len(AGENTS) * ACTION_DIM,), dtype=np.float64)
-        self.state_space = self.env.state_space
-
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Reset every env. Shape: (num_envs, 88)."""
-        return joint_observation(self.env.reset(seed))
-
-    def step(self, action: np.ndarray):
-        """Advance one control step.
-
-        Args:
-            action: Shape: (num_envs, 26), normalised to [-1, 1].
-        Returns:
-            obs (num_envs, 88), reward (num_envs,), terminated (num_envs,), truncated (num_envs,),
-            info: `HandoverEnv.step`'s, with "final_obs" (when present) joined to (num_envs, 88).
-        """
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (self.num_envs, *self.action_space.shape):
-            raise ValueError(
-                f"action must have shape {(self.num_envs, *self.action_space.shape)}, got {action.shape}"
-            )
-        obs, rewards, terminated, truncated, info = self.env.step(split_action(action))
-        if "final_obs" in info:
-            info["final_obs"] = joint_observation(info["final_obs"])
-        # The task is shared: both agents get the same reward and end together.
-        return joint_observation(obs), rewards[AGENTS[0]], terminated[AGENTS[0]], truncated[AGENTS[0]], info
-
-    def state(self) -> np.ndarray:
-        """Critic state (Eq. 4). Shape: (num_envs, 120)."""
-        return self.env.state()
-
-    def close(self) -> None:
-        self.env.close()
 
 
 def make_env(
@@ -357,9 +304,11 @@ class HandoverGymEnv(gymnasium.Env):
         self._pool = _PerObjectEnvs(make_config(cfg, **overrides), seed)
         inner = self._pool.envs[0]
         self.cfg = inner.cfg
-        dim = sum(inner.observation_spaces[a].shape[0] for a in AGENTS)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float64)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(len(AGENTS) * ACTION_DIM,), dtype=np.float64)
+        self.layout = inner.layout
+        self.observation_space = spaces.Box(
+            -np.inf, np.inf, shape=(self.layout.joint_obs.dim,), dtype=np.float64
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.layout.joint_action.dim,), dtype=np.float64)
         self.state_space = inner.state_space
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / inner.step_dt))}
         if seed is not None:
@@ -378,7 +327,7 @@ class HandoverGymEnv(gymnasium.Env):
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        obs, reward, terminated, truncated, info = self._pool.step(split_action(action))
+        obs, reward, terminated, truncated, info = self._pool.step(split_action(action, self.layout))
         return joint_observation(obs), reward, terminated, truncated, info
 
     def state(self) -> np.ndarray:

@@ -79,6 +79,15 @@ class BatchedMARLEnv:
 
     # ------------------------------------------------------------------ API
 
+    def agent_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The learner's observations from the task's: here the same agents (a view with other
+        agents, e.g. `SingleAgentHandoverEnv`, maps them)."""
+        return obs
+
+    def task_actions(self, actions: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The task's actions from the learner's: here the same agents."""
+        return actions
+
     @property
     def last_obs(self) -> dict[str, np.ndarray] | None:
         """The observations of the last `reset` or `step` (per agent, (num_envs, dim)); None before

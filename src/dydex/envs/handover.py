@@ -174,6 +174,11 @@ class HandoverEnv(BatchedMARLEnv):
         """Head camera orientation (camera-to-world). Shape: (num_envs, 3, 3)."""
         return self.gather("cam_xmat")[:, self._camera].reshape(-1, 3, 3)
 
+    @property
+    def thrower_part(self) -> tuple[str, slice]:
+        """The agent and the entries of its action that drive the thrower (what pi* regularises)."""
+        return "thrower", slice(0, self.layout.action["thrower"].dim)
+
     def palm_pos(self, agent: str) -> np.ndarray:
         """An agent's palm-site position, world frame. Shape: (num_envs, 3)."""
         return self.gather("site_xpos")[:, self.indices[agent].palm_site]

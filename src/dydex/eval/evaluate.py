@@ -28,12 +28,11 @@ import numpy as np
 import torch
 
 from dydex.checkpoints import CheckpointError, candidates, load, require_keys
-from dydex.envs.adapters import joint_observation, split_action
 from dydex.envs.config import EnvConfig, RandomizationConfig
-from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
+from dydex.envs.handover import FAILURES, HandoverEnv
 from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures, throw_window
 from dydex.rl.config import MAPPOConfig
-from dydex.rl.mappo import Agent, AgentSpec, gaussian_kl
+from dydex.rl.mappo import Agent, gaussian_kl
 from dydex.serialize import from_jsonable
 
 HUMAN_KEYS = ("jerk_rms", "apex", "curvature", "kl_human")
@@ -65,61 +64,56 @@ def run_config(checkpoint: Path) -> dict:
     return json.loads((checkpoint_file(checkpoint).parent / "config.json").read_text())
 
 
-def load_agents(checkpoint: Path, env: HandoverEnv) -> tuple[dict[str, Agent], str]:
-    """Actors of a training checkpoint, sized from the run's config.json next to it."""
+def load_algorithm(checkpoint: Path, env: HandoverEnv):
+    """The learner of a training checkpoint for `env`, rebuilt by the name the checkpoint records
+    (older ones: their config.json's `algo.algo`) with the run's network sizes. Returns (algorithm,
+    the view of `env` it acts on: `rl.algorithm.learning_env`)."""
+    from dydex.rl.algorithm import learning_env, make_algorithm
+
     file = checkpoint_file(checkpoint)
     run_cfg = run_config(file)
-    algo = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), algo=run_cfg["algo"]["algo"])
     blob = load(file)
     require_keys(blob, ("agents",), file)
-    saved = blob["agents"]
-    state_dim = env.state_space.shape[0]
-    if algo.algo == "mappo":
-        specs = [AgentSpec(a, env.observation_spaces[a].shape[0], 13, state_dim) for a in AGENTS]
-    else:
-        specs = [AgentSpec("agent", sum(env.observation_spaces[a].shape[0] for a in AGENTS), 26, state_dim)]
-    agents = {}
-    for spec in specs:
-        if spec.name not in saved:
-            raise CheckpointError(
-                f"checkpoint {file} holds agents {sorted(saved)}, its config.json says {algo.algo}"
-            )
-        agent = Agent(spec, algo)
-        agent.load_state_dict(saved[spec.name])
-        agents[spec.name] = agent.eval()
-    return agents, algo.algo
+    name = blob.get("algorithm", run_cfg["algo"]["algo"])
+    cfg = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), algo=name, lambda_reg=0.0)
+    view = learning_env(name, env)
+    algorithm = make_algorithm(name, view, cfg)
+    if set(blob["agents"]) != set(view.possible_agents):
+        raise CheckpointError(
+            f"checkpoint {file} holds agents {sorted(blob['agents'])}, its config.json says {name} "
+            f"(agents {sorted(view.possible_agents)})"
+        )
+    algorithm.load_state_dict({"agents": blob["agents"]})
+    for module in algorithm.modules():
+        module.eval()
+    return algorithm, view
+
+
+def load_agents(checkpoint: Path, env: HandoverEnv) -> tuple[dict[str, Agent], str]:
+    """The actor-critic agents of an on-policy checkpoint (`load_algorithm`) and its algorithm's name."""
+    algorithm, _ = load_algorithm(checkpoint, env)
+    return algorithm.agents, algorithm.name
 
 
 class PolicyPair:
-    """The trained actors of a checkpoint, acting with their means."""
+    """The trained actors of a checkpoint, acting with their means on the task's agents."""
 
     name = "policy"
 
     def __init__(self, checkpoint: Path, env: HandoverEnv) -> None:
-        self.agents, self.algo = load_agents(checkpoint, env)
-        self.joint_action = env.layout.joint_action
-
-    def _dists(self, obs: dict) -> dict[str, torch.distributions.Normal]:
-        with torch.no_grad():
-            if self.algo == "mappo":
-                return {
-                    a: self.agents[a].actor.distribution(torch.as_tensor(obs[a], dtype=torch.float32))
-                    for a in AGENTS
-                }
-            joint = torch.as_tensor(joint_observation(obs), dtype=torch.float32)
-            d = self.agents["agent"].actor.distribution(joint)
-            part = self.joint_action
-            return {a: torch.distributions.Normal(part.read(d.loc, a), part.read(d.scale, a)) for a in AGENTS}
+        algorithm, self.view = load_algorithm(checkpoint, env)
+        self.algo = algorithm.name
+        self.policy = algorithm.policy()
+        self.thrower_agent, self.thrower_part = self.view.thrower_part
 
     def act(self, env: HandoverEnv, obs: dict) -> tuple[dict[str, np.ndarray], torch.distributions.Normal]:
-        """Mean actions per agent and the thrower's action distribution."""
-        dists = self._dists(obs)
-        if self.algo == "mappo":
-            actions = {a: dists[a].loc.numpy().astype(np.float64) for a in AGENTS}
-        else:
-            joint = np.concatenate([dists[a].loc.numpy() for a in AGENTS], axis=1).astype(np.float64)
-            actions = split_action(joint)
-        return actions, dists["thrower"]
+        """Mean actions per task agent and the thrower's action distribution."""
+        with torch.no_grad():
+            own = {a: torch.as_tensor(o, dtype=torch.float32) for a, o in self.view.agent_obs(obs).items()}
+            dists = self.policy.distributions(own)
+        actions = self.view.task_actions({a: d.loc.numpy().astype(np.float64) for a, d in dists.items()})
+        d, k = dists[self.thrower_agent], self.thrower_part
+        return actions, torch.distributions.Normal(d.loc[..., k], d.scale[..., k])
 
 
 class ScriptedPair:

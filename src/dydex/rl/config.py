@@ -12,6 +12,7 @@ import torch
 import tyro
 
 from dydex.envs.config import EnvConfig, RandomizationConfig
+from dydex.rl.algorithm import algorithm_names
 from dydex.serialize import from_jsonable
 
 __all__ = [
@@ -24,7 +25,8 @@ __all__ = [
     "resume_changes",
 ]
 
-ALGOS = ("mappo", "ppo")
+ALGOS = algorithm_names()
+"""The registered learners (`rl.algorithm.ALGORITHMS`) when this module was imported."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,8 @@ class MAPPOConfig:
     human_policy: Path | None = None
     """Checkpoint of the human policy pi* (`dydex bc train`); required when lambda_reg > 0."""
     algo: str = "mappo"
-    """"mappo": two agents (CTDE); "ppo": one agent on both arms (the w/o multi-agent ablation)."""
+    """The learner (`rl.algorithm.ALGORITHMS`): "mappo", two agents (CTDE); "ppo", one agent on both
+    arms through `SingleAgentHandoverEnv` (the w/o multi-agent ablation); or a registered other."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -101,8 +104,8 @@ class MAPPOConfig:
             raise ValueError(
                 f"MAPPOConfig.hidden must be a non-empty tuple of positive sizes, got {self.hidden}"
             )
-        if self.algo not in ALGOS:
-            raise ValueError(f"MAPPOConfig.algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.algo not in algorithm_names():
+            raise ValueError(f"MAPPOConfig.algo must be one of {algorithm_names()}, got {self.algo!r}")
         if self.human_policy is not None and not Path(self.human_policy).exists():
             raise ValueError(f"MAPPOConfig.human_policy: no such file {self.human_policy}")
 

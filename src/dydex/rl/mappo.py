@@ -95,7 +95,7 @@ def update(
     human_policy=None,
     lambda_reg: float = 0.0,
     allreduce=None,
-    human_dims: int | None = None,
+    human_dims: int | slice | None = None,
 ) -> dict[str, float]:
     """K epochs of minibatch PPO on one agent's batch. Returns mean losses and statistics.
 
@@ -104,8 +104,8 @@ def update(
             - c_ent H(pi)
     Critic loss: max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2) on normalised returns.
     `allreduce`, if given, averages gradients across processes before each optimiser step.
-    `human_dims`: the KL covers the first `human_dims` action dims (the thrower's part of the
-    single-agent ablation's 26-dim action); None: all.
+    `human_dims`: the KL covers these action dims (a slice, or an int for the first ones: the
+    thrower's part of the single-agent ablation's 26-dim action); None: all.
     """
     n = batch.obs.shape[0]
     mb = min(cfg.minibatch_size, n)
@@ -128,8 +128,12 @@ def update(
             if human_policy is not None and lambda_reg > 0.0:
                 with torch.no_grad():
                     human = human_policy.distribution(batch.human_obs[idx])
-                k = human_dims or dist.loc.shape[-1]
-                own = torch.distributions.Normal(dist.loc[..., :k], dist.scale[..., :k])
+                k = (
+                    human_dims
+                    if isinstance(human_dims, slice)
+                    else slice(0, human_dims or dist.loc.shape[-1])
+                )
+                own = torch.distributions.Normal(dist.loc[..., k], dist.scale[..., k])
                 kl_human = gaussian_kl(human, own).mean()
                 loss = (1.0 - lambda_reg) * loss + lambda_reg * kl_human
                 stats["kl_human"].append(kl_human.item())
@@ -156,3 +160,204 @@ def update(
             stats["value_loss"].append(value_loss.item())
             stats["entropy"].append(entropy.item())
     return {k: sum(v) / len(v) for k, v in stats.items() if v}
+
+
+# ---------------------------------------------------------------------------- the Algorithm
+
+
+def _to_cpu(tree):
+    """A state dict (nested dicts and lists of tensors) with every tensor on the CPU."""
+    if isinstance(tree, torch.Tensor):
+        return tree.cpu()
+    if isinstance(tree, dict):
+        return {k: _to_cpu(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(_to_cpu(v) for v in tree)
+    return tree
+
+
+class ActorPolicy:
+    """The actors of a `MAPPO`, acting on raw observations (`Policy`)."""
+
+    def __init__(self, actors: dict[str, GaussianActor]) -> None:
+        self.actors = actors
+        self.agents = tuple(actors)
+
+    def distributions(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.distributions.Normal]:
+        return {a: actor.distribution(obs[a]) for a, actor in self.actors.items()}
+
+
+class MAPPO:
+    """Human-regularised MAPPO (Algorithm 1) as an `rl.algorithm.Algorithm`: one actor-critic
+    `Agent` per agent of the env it learns on (two for the task, one for the single-agent view).
+
+    Args:
+        env: the learning env (`possible_agents`, per-agent spaces, `state_space`, `layout`,
+            `thrower_part`: the agent and action entries pi* regularises).
+        cfg: hyperparameters; `human_policy` and `lambda_reg` set the regularisation (Eq. 13).
+        device: torch device of the networks and the rollout.
+        generator: CPU generator of the action samples, the advantage noise and the minibatches.
+        say: prints a note (rank 0's stdout).
+        reduce: sums a tensor across processes (normalisers); allreduce: averages gradients.
+    """
+
+    name = "mappo"
+
+    def __init__(
+        self,
+        env,
+        cfg: MAPPOConfig,
+        device: torch.device | str = "cpu",
+        generator: torch.Generator | None = None,
+        say=print,
+        reduce=None,
+        allreduce=None,
+    ) -> None:
+        self.cfg, self.device = cfg, torch.device(device)
+        self.generator = generator if generator is not None else torch.Generator()
+        self.reduce, self.allreduce = reduce, allreduce
+        state_dim = env.state_space.shape[0]
+        self.agents = {
+            a: Agent(
+                AgentSpec(a, env.observation_spaces[a].shape[0], env.action_spaces[a].shape[0], state_dim),
+                cfg,
+            ).to(self.device)
+            for a in env.possible_agents
+        }
+        self.layout = env.layout
+        self.thrower_agent, self.thrower_part = env.thrower_part
+        self.human = None
+        self.lambda_reg = cfg.lambda_reg
+        if cfg.lambda_reg > 0 and cfg.human_policy is not None:
+            from dydex.policies.human import load_human_policy
+
+            self.human = load_human_policy(cfg.human_policy).to(self.device)
+        elif cfg.lambda_reg > 0:
+            self.lambda_reg = 0.0
+            say("human regularisation off: lambda_reg > 0 but no --algo.human-policy checkpoint given")
+        self.recorded = {"lambda_reg_effective": self.lambda_reg}
+        self._clear()
+
+    def _clear(self) -> None:
+        self._buf = {a: {"obs": [], "actions": [], "log_probs": []} for a in self.agents}
+        self._steps: dict[str, list[torch.Tensor]] = {
+            k: [] for k in ("states", "next_states", "rewards", "terminated", "truncated")
+        }
+
+    # ------------------------------------------------------------------ acting
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor], state: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Sample every agent's action, a = mu + sigma * eps; keep obs, action, log-prob and state."""
+        actions = {}
+        for a, agent in self.agents.items():
+            d = agent.actor.distribution(obs[a])
+            # Drawn on the CPU generator: the same samples on any device.
+            noise = torch.randn(d.loc.shape, generator=self.generator).to(self.device)
+            act = d.loc + d.scale * noise
+            actions[a] = act
+            buf = self._buf[a]
+            buf["obs"].append(obs[a])
+            buf["actions"].append(act)
+            buf["log_probs"].append(d.log_prob(act).sum(-1))
+        self._steps["states"].append(state)
+        return actions
+
+    def process_step(self, rewards, terminated, truncated, next_state) -> None:
+        """The step's outcome; `next_state` is the terminal state where an episode ended (bootstrap)."""
+        self._steps["next_states"].append(next_state)
+        self._steps["rewards"].append(rewards)
+        self._steps["terminated"].append(terminated)
+        self._steps["truncated"].append(truncated)
+
+    # ------------------------------------------------------------------ learning
+
+    def update(self) -> dict[str, float]:
+        """Normalisers, advantages (Eq. 14) and the PPO update (Eq. 11-13) of every agent, on the
+        rollout since the last update; the rollout is then cleared."""
+        cfg = self.cfg
+        steps = {k: torch.stack(v) for k, v in self._steps.items()}
+        states, next_states = steps["states"], steps["next_states"]
+        out: dict[str, float] = {}
+        for name, agent in self.agents.items():
+            data = {k: torch.stack(v) for k, v in self._buf[name].items()}
+            # Normalisers first (observations, states), so acting and learning use the same statistics.
+            agent.actor.obs_norm.update(data["obs"], self.reduce)
+            agent.critic.state_norm.update(states, self.reduce)
+            values, adv, returns = compute_advantages(
+                agent,
+                cfg,
+                states,
+                next_states,
+                steps["rewards"],
+                steps["terminated"].float(),
+                steps["truncated"].float(),
+                self.generator,
+            )
+            norm = agent.critic.value_norm
+            norm.update(returns.reshape(-1, 1), self.reduce)
+            with torch.no_grad():
+                values_n = agent.critic(states.reshape(-1, states.shape[-1]))
+            returns_n = norm(returns.reshape(-1, 1)).squeeze(-1)
+            flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
+            thrower = name == self.thrower_agent
+            batch = Batch(
+                obs=flat(data["obs"]),
+                state=flat(states),
+                actions=flat(data["actions"]),
+                log_probs=flat(data["log_probs"]),
+                values=values_n,
+                returns=returns_n,
+                advantages=flat(adv),
+                human_obs=flat(self.layout.human_obs(states)) if thrower else None,
+            )
+            stats = update(
+                agent,
+                cfg,
+                batch,
+                self.generator,
+                human_policy=self.human if thrower else None,
+                lambda_reg=self.lambda_reg,
+                human_dims=self.thrower_part,
+                allreduce=self.allreduce,
+            )
+            for k, v in stats.items():
+                out[f"losses/{name}/{k}"] = v
+            out[f"policy/{name}/std"] = agent.actor.log_std.exp().mean().item()
+            out[f"policy/{name}/value_mean"] = values.mean().item()
+        self._clear()
+        return out
+
+    # ------------------------------------------------------------------ state
+
+    def state_dict(self) -> dict:
+        """Networks, normalisers and optimisers, on the CPU whatever the device."""
+        return {
+            "agents": {a: _to_cpu(ag.state_dict()) for a, ag in self.agents.items()},
+            "optimizers": {a: _to_cpu(ag.optimizer.state_dict()) for a, ag in self.agents.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for a, ag in self.agents.items():
+            ag.load_state_dict(state["agents"][a])
+            if "optimizers" in state:
+                ag.optimizer.load_state_dict(state["optimizers"][a])
+
+    def warm_start(self, agents: dict, names=()) -> None:
+        if set(agents) != set(self.agents):
+            have, want = sorted(agents), sorted(self.agents)
+            raise ValueError(f"TrainConfig.init_from holds agents {have}, this run trains {want}")
+        unknown = set(names) - set(self.agents)
+        if unknown:
+            raise ValueError(
+                f"TrainConfig.init_agents must be among {sorted(self.agents)}, got {sorted(unknown)}"
+            )
+        for name, agent in self.agents.items():
+            if not names or name in names:
+                agent.load_state_dict(agents[name])
+
+    def modules(self) -> list[nn.Module]:
+        return list(self.agents.values())
+
+    def policy(self) -> ActorPolicy:
+        return ActorPolicy({a: ag.actor for a, ag in self.agents.items()})

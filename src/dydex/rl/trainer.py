@@ -28,11 +28,10 @@ import numpy as np
 import torch
 
 from dydex.checkpoints import load, require_keys
-from dydex.envs.adapters import joint_observation, split_action
-from dydex.envs.handover import AGENTS, FAILURES, HandoverEnv
+from dydex.envs.handover import FAILURES, HandoverEnv
 from dydex.rl import distributed as dist
+from dydex.rl.algorithm import learning_env, make_algorithm
 from dydex.rl.config import TrainConfig, resume_changes
-from dydex.rl.mappo import Agent, AgentSpec, Batch, compute_advantages, update
 from dydex.runs import CHECKPOINT, RunLogger, save_checkpoint
 from dydex.serialize import to_jsonable, write_json
 
@@ -100,46 +99,30 @@ class Trainer:
             torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)  # identical initial networks on every rank
         self.env = HandoverEnv(cfg.env, seed=cfg.seed + 1000 * self.rank)
-        env = self.env
-        state_dim = env.state_space.shape[0]
-        if algo.algo == "mappo":
-            specs = [AgentSpec(a, env.observation_spaces[a].shape[0], 13, state_dim) for a in AGENTS]
-        else:
-            obs_dim = sum(env.observation_spaces[a].shape[0] for a in AGENTS)
-            specs = [AgentSpec("agent", obs_dim, 26, state_dim)]
-        self.agents = {s.name: Agent(s, algo).to(self.device) for s in specs}
+        # The learner's view of the task: the env itself, or the single-agent ablation's view of it.
+        self.view = learning_env(algo.algo, self.env)
+        self.generator = torch.Generator().manual_seed(cfg.seed + 7919 * self.rank)
+        self.algorithm = make_algorithm(
+            algo.algo,
+            self.view,
+            algo,
+            device=self.device,
+            generator=self.generator,
+            say=self._say,
+            reduce=dist.allreduce_sum if self.world > 1 else None,
+            allreduce=dist.allreduce_mean_grads if self.world > 1 else None,
+        )
         if cfg.init_from is not None and cfg.resume is None:
             blob = load(cfg.init_from, "TrainConfig.init_from")
             require_keys(blob, ("agents",), cfg.init_from, "TrainConfig.init_from")
-            saved = blob["agents"]
-            if set(saved) != set(self.agents):
-                have, want = sorted(saved), sorted(self.agents)
-                raise ValueError(f"TrainConfig.init_from holds agents {have}, this run trains {want}")
-            unknown = set(cfg.init_agents) - set(self.agents)
-            if unknown:
-                raise ValueError(
-                    f"TrainConfig.init_agents must be among {sorted(self.agents)}, got {sorted(unknown)}"
-                )
-            for name, agent in self.agents.items():
-                if not cfg.init_agents or name in cfg.init_agents:
-                    agent.load_state_dict(saved[name])
-        dist.broadcast_parameters(self.agents.values())
-        self.generator = torch.Generator().manual_seed(cfg.seed + 7919 * self.rank)
-        self.human = None
-        self.lambda_reg = algo.lambda_reg
-        if algo.lambda_reg > 0 and algo.human_policy is not None:
-            from dydex.policies.human import load_human_policy
-
-            self.human = load_human_policy(algo.human_policy).to(self.device)
-        elif algo.lambda_reg > 0:
-            self.lambda_reg = 0.0
-            self._say("human regularisation off: lambda_reg > 0 but no --algo.human-policy checkpoint given")
+            self.algorithm.warm_start(blob["agents"], cfg.init_agents)
+        dist.broadcast_parameters(self.algorithm.modules())
         self.iteration = 0
         self.samples = 0
         self.elapsed = 0.0
         self.run_dir = self._make_run_dir()
         self._obs = None
-        self._episode_return = np.zeros(env.num_envs)
+        self._episode_return = np.zeros(self.env.num_envs)
 
     # ------------------------------------------------------------------ setup
 
@@ -167,33 +150,21 @@ class Trainer:
         run_dir = Path(cfg.log_dir) / name
         if self.rank == 0:
             run_dir.mkdir(parents=True, exist_ok=True)
-            resolved = to_jsonable(cfg) | {"world_size": self.world, "lambda_reg_effective": self.lambda_reg}
+            resolved = to_jsonable(cfg) | {"world_size": self.world} | self.algorithm.recorded
             write_json(run_dir / "config.json", resolved)
         return run_dir
 
     # ------------------------------------------------------------------ acting
 
-    def _agent_obs(self, obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-        if self.cfg.algo.algo == "mappo":
-            return {a: self._tensor(obs[a]) for a in AGENTS}
-        return {"agent": self._tensor(joint_observation(obs))}
-
     def _tensor(self, x: np.ndarray, dtype=torch.float32) -> torch.Tensor:
         return torch.as_tensor(x, dtype=dtype, device=self.device)
 
-    def _env_actions(self, actions: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
-        if self.cfg.algo.algo == "mappo":
-            return {a: actions[a].cpu().numpy().astype(np.float64) for a in AGENTS}
-        return split_action(actions["agent"].cpu().numpy().astype(np.float64))
-
-    def collect(self) -> tuple[dict, dict]:
-        """One rollout of T steps. Returns per-agent tensors (T, N, ...) and episode statistics."""
-        env, T, N = self.env, self.cfg.algo.rollout_steps, self.env.num_envs
+    def collect(self) -> dict:
+        """One rollout of T steps, handed to the algorithm step by step. Returns episode statistics."""
+        env, view, T, N = self.env, self.view, self.cfg.algo.rollout_steps, self.env.num_envs
         if self._obs is None:
             self._obs = env.last_obs if env.last_obs is not None else env.reset()
-        names = list(self.agents)
-        buf = {a: {"obs": [], "actions": [], "log_probs": []} for a in names}
-        states, next_states, rewards, terms, truncs = [], [], [], [], []
+        shared = env.possible_agents[0]  # the task's reward and dones are the same for every agent
         episodes = {"success": 0, "hit": 0, "count": 0, "return": [], "length": []}
         fails = dict.fromkeys(FAILURES, 0)
         reward_terms: dict[str, float] = {}
@@ -201,32 +172,23 @@ class Trainer:
         unstable = 0
         for _ in range(T):
             t0 = time.perf_counter()
-            obs_t = self._agent_obs(self._obs)
-            state = self._tensor(env.state())
-            actions = {}
-            with torch.no_grad():
-                for a in names:
-                    d = self.agents[a].actor.distribution(obs_t[a])
-                    # Drawn on the CPU generator: the same samples on any device.
-                    noise = torch.randn(d.loc.shape, generator=self.generator).to(self.device)
-                    act = d.loc + d.scale * noise
-                    actions[a] = act
-                    buf[a]["obs"].append(obs_t[a])
-                    buf[a]["actions"].append(act)
-                    buf[a]["log_probs"].append(d.log_prob(act).sum(-1))
+            obs_t = {a: self._tensor(o) for a, o in view.agent_obs(self._obs).items()}
+            actions = self.algorithm.act(obs_t, self._tensor(env.state()))
             t1 = time.perf_counter()
-            obs, rew, term, trunc, info = env.step(self._env_actions(actions))
+            actions_np = {a: x.cpu().numpy().astype(np.float64) for a, x in actions.items()}
+            obs, rew, term, trunc, info = env.step(view.task_actions(actions_np))
             t2 = time.perf_counter()
             done = info["done"]
             nxt = env.state()
             if done.any():
                 nxt[done] = info["final_state"][done]
-            states.append(state)
-            next_states.append(self._tensor(nxt))
-            rewards.append(self._tensor(rew["thrower"]))
-            terms.append(self._tensor(term["thrower"], torch.bool))
-            truncs.append(self._tensor(trunc["thrower"], torch.bool))
-            self._episode_return += rew["thrower"]
+            self.algorithm.process_step(
+                self._tensor(rew[shared]),
+                self._tensor(term[shared], torch.bool),
+                self._tensor(trunc[shared], torch.bool),
+                self._tensor(nxt),
+            )
+            self._episode_return += rew[shared]
             if done.any():
                 # Curriculum episodes that started with the object in the catcher's palm are not
                 # handovers: they are left out of the episode statistics.
@@ -245,79 +207,18 @@ class Trainer:
             self._obs = obs
             timing["inference"] += t1 - t0
             timing["sim"] += t2 - t1
-        rollout = {
-            "states": torch.stack(states),
-            "next_states": torch.stack(next_states),
-            "rewards": torch.stack(rewards),
-            "terminated": torch.stack(terms).float(),
-            "truncated": torch.stack(truncs).float(),
-            "agents": {a: {k: torch.stack(v) for k, v in buf[a].items()} for a in names},
-        }
         self.samples += T * N * self.world
-        stats = {
+        return {
             "episodes": episodes,
             "failures": fails,
             "reward_terms": reward_terms,
             "timing": timing,
             "unstable": unstable,
         }
-        return rollout, stats
 
-    # ------------------------------------------------------------------ learning
-
-    def learn(self, rollout: dict) -> dict[str, float]:
-        """Normalisers, advantages and the PPO update for every agent."""
-        algo = self.cfg.algo
-        reduce = dist.allreduce_sum if self.world > 1 else None
-        out: dict[str, float] = {}
-        states, next_states = rollout["states"], rollout["next_states"]
-        for name, agent in self.agents.items():
-            data = rollout["agents"][name]
-            # Normalisers first (observations, states), so acting and learning use the same statistics.
-            agent.actor.obs_norm.update(data["obs"], reduce)
-            agent.critic.state_norm.update(states, reduce)
-            values, adv, returns = compute_advantages(
-                agent,
-                algo,
-                states,
-                next_states,
-                rollout["rewards"],
-                rollout["terminated"],
-                rollout["truncated"],
-                self.generator,
-            )
-            norm = agent.critic.value_norm
-            norm.update(returns.reshape(-1, 1), reduce)
-            with torch.no_grad():
-                values_n = agent.critic(states.reshape(-1, states.shape[-1]))
-            returns_n = norm(returns.reshape(-1, 1)).squeeze(-1)
-            flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
-            regularised = self.human is not None and name in ("thrower", "agent")
-            batch = Batch(
-                obs=flat(data["obs"]),
-                state=flat(states),
-                actions=flat(data["actions"]),
-                log_probs=flat(data["log_probs"]),
-                values=values_n,
-                returns=returns_n,
-                advantages=flat(adv),
-                human_obs=flat(self.env.layout.human_obs(states)) if name in ("thrower", "agent") else None,
-            )
-            stats = update(
-                agent,
-                algo,
-                batch,
-                self.generator,
-                human_policy=self.human if regularised else None,
-                lambda_reg=self.lambda_reg,
-                human_dims=self.env.layout.action["thrower"].dim,
-                allreduce=dist.allreduce_mean_grads if self.world > 1 else None,
-            )
-            for k, v in stats.items():
-                out[f"losses/{name}/{k}"] = v
-            out[f"policy/{name}/std"] = agent.actor.log_std.exp().mean().item()
-            out[f"policy/{name}/value_mean"] = values.mean().item()
-        return out
+    def learn(self) -> dict[str, float]:
+        """The algorithm's update on the rollout just collected. Returns its metrics."""
+        return self.algorithm.update()
 
     # ------------------------------------------------------------------ checkpoints
 
@@ -335,13 +236,14 @@ class Trainer:
     )
 
     def checkpoint_state(self) -> dict:
+        """The algorithm's name and state ("agents", "optimizers") beside the run's own: counters,
+        generators, the env (`load` reads checkpoints written before the name was recorded too)."""
         return {
             "iteration": self.iteration,
             "samples": self.samples,
             "elapsed": self.elapsed,
-            # On the CPU whatever the device: any machine reads the checkpoint.
-            "agents": {a: _to_cpu(ag.state_dict()) for a, ag in self.agents.items()},
-            "optimizers": {a: _to_cpu(ag.optimizer.state_dict()) for a, ag in self.agents.items()},
+            "algorithm": self.algorithm.name,
+            **self.algorithm.state_dict(),
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
             "env": self.env.state_dict(),
@@ -361,9 +263,12 @@ class Trainer:
     def load(self, path: Path) -> None:
         ckpt = load(path, "TrainConfig.resume: checkpoint")
         require_keys(ckpt, tuple(self.checkpoint_state_keys), path, "TrainConfig.resume: checkpoint")
-        for a, ag in self.agents.items():
-            ag.load_state_dict(ckpt["agents"][a])
-            ag.optimizer.load_state_dict(ckpt["optimizers"][a])
+        saved = ckpt.get("algorithm", self.algorithm.name)
+        if saved != self.algorithm.name:
+            raise ValueError(
+                f"{path} was written by algorithm {saved!r}, this run trains {self.algorithm.name!r}"
+            )
+        self.algorithm.load_state_dict(ckpt)
         self.generator.set_state(ckpt["generator"])
         torch.set_rng_state(ckpt["torch_rng"])
         self.env.load_state_dict(ckpt["env"])
@@ -402,9 +307,9 @@ class Trainer:
         start = time.perf_counter() - self.elapsed
         while self.iteration < cfg.iterations:
             t0 = time.perf_counter()
-            rollout, stats = self.collect()
+            stats = self.collect()
             t1 = time.perf_counter()
-            metrics = self.learn(rollout)
+            metrics = self.learn()
             t2 = time.perf_counter()
             self.iteration += 1
             self.elapsed = time.perf_counter() - start
@@ -446,17 +351,6 @@ class Trainer:
         if logger is not None:
             logger.close()
         self.save()
-
-
-def _to_cpu(tree):
-    """A state dict (nested dicts and lists of tensors) with every tensor on the CPU."""
-    if isinstance(tree, torch.Tensor):
-        return tree.cpu()
-    if isinstance(tree, dict):
-        return {k: _to_cpu(v) for k, v in tree.items()}
-    if isinstance(tree, list | tuple):
-        return type(tree)(_to_cpu(v) for v in tree)
-    return tree
 
 
 def train(cfg: TrainConfig) -> Path:
