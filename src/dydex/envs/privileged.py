@@ -29,6 +29,10 @@ class PrivilegedState:
     """Object centre. Shape: (n, 3)."""
     v_obj: np.ndarray
     """Object centre's linear velocity, m/s. Shape: (n, 3)."""
+    R_obj: np.ndarray
+    """Object orientation, object-to-world. Shape: (n, 3, 3)."""
+    w_obj: np.ndarray
+    """Object angular velocity, world frame, rad/s. Shape: (n, 3)."""
     contact: dict[str, np.ndarray]
     """Per agent, whether its hand touches the object. Shape: (n,) bool."""
     palm_pos: dict[str, np.ndarray]
@@ -43,11 +47,16 @@ class PrivilegedState:
     @classmethod
     def from_env(cls, env: HandoverEnv) -> PrivilegedState:
         agents = env.possible_agents
+        R = env.object_mat.copy()
+        vdr = env.object_indices.qvel
+        w_local = env.gather("qvel")[:, vdr + 3 : vdr + 6]  # a free joint's angular velocity: body frame
         return cls(
             q={a: env.joint_pos(a).copy() for a in agents},
             qdot={a: env.joint_vel(a).copy() for a in agents},
             p_obj=env.object_pos.copy(),
             v_obj=env.object_vel.copy(),
+            R_obj=R,
+            w_obj=np.einsum("nij,nj->ni", R, w_local),
             contact={a: env.contact_count(env.scene.hand_object_sensor(a)) > 0 for a in agents},
             palm_pos={a: env.palm_pos(a).copy() for a in agents},
             target=env.target.copy(),
