@@ -132,3 +132,12 @@ def test_the_private_access_check_sees_one(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("def f(env):\n    return env._groups, self_._x, env.__class__, self._ok\n")
     assert [s.split(": ", 1)[1] for s in private_accesses([probe])] == ["env._groups", "self_._x"]
+
+
+def test_no_source_file_is_too_long():
+    long = {
+        str(p.relative_to(SRC)): n
+        for p in SRC.rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > MAX_LINES
+    }
+    assert not long, f"split these past {MAX_LINES} lines: {long}"

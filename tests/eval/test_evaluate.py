@@ -11,7 +11,8 @@ import pytest
 
 from dydex.assets.objects import ObjectSpec, save_object_file
 from dydex.envs.handover import FAILURES
-from dydex.eval.evaluate import EvalConfig, evaluate, markdown, read_csv, read_markdown, to_csv
+from dydex.eval.evaluate import EvalConfig, evaluate
+from dydex.eval.report import markdown, read_csv, read_markdown, to_csv
 
 CHECKPOINT = Path(__file__).parents[2] / "checkpoints" / "mappo_cpu_geometric"
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import imageio.v2 as imageio
 
-from dydex.eval.evaluate import EvalConfig, evaluate, markdown
+from dydex.eval.evaluate import EvalConfig, evaluate
+from dydex.eval.report import markdown
 from dydex.eval.video import strip
 
 
