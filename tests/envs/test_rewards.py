@@ -61,3 +61,29 @@ def test_weights_come_from_config():
 def test_invalid_weight_names_the_field():
     with pytest.raises(ValueError, match="RewardConfig.hand"):
         RewardConfig(hand=-1.0)
+
+
+def test_a_new_term_is_one_entry_and_one_weight(monkeypatch):
+    # The recipe of docs/architecture.md: a term in TERMS, its weight a RewardConfig field.
+    from dataclasses import dataclass
+
+    from dydex.envs import EnvConfig, HandoverEnv, RandomizationConfig, rewards
+
+    @dataclass(frozen=True)
+    class WithHeight(RewardConfig):
+        height: float = 2.0
+
+    monkeypatch.setitem(rewards.TERMS, "height", lambda x, cfg: x.env.object_pos[:, 2])
+    cfg = EnvConfig(
+        num_envs=2,
+        objects="cube",
+        num_threads=1,
+        reward=WithHeight(),
+        randomization=RandomizationConfig(enabled=False),
+    )
+    env = HandoverEnv(cfg, seed=0)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(env.hold_action())
+    np.testing.assert_allclose(info["reward_terms"]["height"], 2.0 * env.object_pos[:, 2])
+    np.testing.assert_allclose(reward["thrower"], sum(info["reward_terms"].values()))
+    env.close()

@@ -222,6 +222,7 @@ class HandoverEnv(BatchedMARLEnv):
             contact_left=contact_left,
             torque=self.gather("qfrc_actuator")[:, self._robot_dofs],
             qvel=self.gather("qvel")[:, self._robot_dofs],
+            env=self,
         )
         reward = sum(terms.values())
 
