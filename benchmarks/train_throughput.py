@@ -42,9 +42,9 @@ def time_iterations(profile: str, iterations: int, num_envs: int | None) -> dict
         rows = []
         for _ in range(iterations):
             t0 = time.perf_counter()
-            rollout, stats = trainer.collect()
+            stats = trainer.collect()
             t1 = time.perf_counter()
-            trainer.learn(rollout)
+            trainer.learn()
             t2 = time.perf_counter()
             rows.append((stats["timing"]["sim"], stats["timing"]["inference"], t1 - t0, t2 - t1))
     rows = rows[1:] if len(rows) > 1 else rows
