@@ -36,21 +36,12 @@ from dydex.envs.grasp import palm_grasp_pose, place_in_palm
 from dydex.envs.groups import RANDOMIZED_FIELDS, AgentIndices, ObjectGroups, ObjectIndices
 from dydex.envs.layout import AGENTS, layout_for
 from dydex.envs.rewards import reward_terms
+from dydex.envs.terminations import success_mask
 
 ACTION_DIM = 13
 """Action entries per agent of the default robot (7 arm + 6 hand); `env.layout.action` is exact."""
 FAILURES = ("object_fell", "catcher_off_target", "palms_too_close", "unintended_contact", "out_of_view")
 __all__ = ["ACTION_DIM", "AGENTS", "FAILURES", "RANDOMIZED_FIELDS", "HandoverEnv", "success_mask"]
-
-
-def success_mask(
-    truncated: np.ndarray, catcher_contact: np.ndarray, thrower_contact: np.ndarray
-) -> np.ndarray:
-    """Success (paper §IV): the episode reached its time-out with no failure and, at that last step,
-    the catcher's hand holds the object and the thrower's does not. Each Shape: (num_envs,) bool."""
-    return (
-        np.asarray(truncated, bool) & np.asarray(catcher_contact, bool) & ~np.asarray(thrower_contact, bool)
-    )
 
 
 class HandoverEnv(BatchedMARLEnv):

@@ -40,6 +40,16 @@ def out_of_view(visible: np.ndarray) -> np.ndarray:
     return ~np.asarray(visible, dtype=bool)
 
 
+def success_mask(
+    truncated: np.ndarray, catcher_contact: np.ndarray, thrower_contact: np.ndarray
+) -> np.ndarray:
+    """Success (paper §IV): the episode reached its time-out with no failure and, at that last step,
+    the catcher's hand holds the object and the thrower's does not. Each Shape: (num_envs,) bool."""
+    return (
+        np.asarray(truncated, bool) & np.asarray(catcher_contact, bool) & ~np.asarray(thrower_contact, bool)
+    )
+
+
 def failure_masks(
     env: Any, obj_pos=None, catcher_palm=None, thrower_palm=None, f_geo=None
 ) -> dict[str, np.ndarray]:
