@@ -71,8 +71,11 @@ class ScriptedThrowerConfig:
     """Seconds the arm rests in the grasp pose before the wind-up starts."""
     windup_duration: tuple[float, float] = (0.45, 0.65)
     """Seconds of the minimum-jerk back-swing."""
-    swing_duration: tuple[float, float] = (0.18, 0.24)
-    """Seconds of the forward swing, from rest at the bottom of the back-swing to the plateau."""
+    swing_duration: tuple[float, float] = (0.24, 0.30)
+    """Seconds of the forward swing, from rest at the bottom of the back-swing to the plateau. A
+    slower swing accelerates the object less hard, so a long one (sugar box, bottle) leaves the
+    palm without tumbling: with the privileged catcher, (0.18, 0.24) s gave 85 % success on the
+    unseen objects, (0.24, 0.30) s 95 % (docs/experts.md)."""
     flight_time: tuple[float, float] = (0.30, 0.36)
     """Seconds from release to the object's centre passing p_target (apex 7-16 cm above the
     release). Longer, higher arcs need a faster swing that the palm holds the object through
