@@ -69,8 +69,10 @@ class SceneConfig:
 
     timestep: float = TIMESTEP
     """Physics timestep in seconds."""
-    settle_time: float = 0.5
-    """Seconds the object settles in the thrower's palm when the grasp keyframe is built."""
+    settle_time: float = 1.5
+    """Seconds the object settles in the thrower's palm when the grasp keyframe is built. With the
+    object's rolling and torsional friction a long box creeps for longer than 0.5 s (the sugar box
+    then moved 3.4 cm in the next second; after 1.5 s of settling, 0.4 cm)."""
     target: tuple[float, float, float] = (0.42, 0.17, 1.22)
     """Default catch point (world, metres): a little above and in front of the left palm."""
     floor_rgba: tuple[float, float, float, float] = (0.35, 0.37, 0.40, 1.0)
