@@ -74,7 +74,7 @@ class ScriptedThrowerConfig:
     swing_duration: tuple[float, float] = (0.24, 0.30)
     """Seconds of the forward swing, from rest at the bottom of the back-swing to the plateau. A
     slower swing accelerates the object less hard, so a long one (sugar box, bottle) leaves the
-    palm without tumbling: with the privileged catcher, (0.18, 0.24) s gave 85 % success on the
+    palm without tumbling: with the privileged catcher, (0.18, 0.24) s gave 92 % success on the
     unseen objects, (0.24, 0.30) s 95 % (docs/experts.md)."""
     flight_time: tuple[float, float] = (0.30, 0.36)
     """Seconds from release to the object's centre passing p_target (apex 7-16 cm above the
