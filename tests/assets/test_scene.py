@@ -120,3 +120,19 @@ def test_scene_config_validation():
         SceneConfig(timestep=0.0)
     with pytest.raises(ValueError, match="settle_time"):
         SceneConfig(settle_time=-1.0)
+    with pytest.raises(ValueError, match="object_condim"):
+        SceneConfig(object_condim=5)
+    with pytest.raises(ValueError, match="object_restitution"):
+        SceneConfig(object_restitution=1.0)
+    with pytest.raises(ValueError, match="hand_friction"):
+        SceneConfig(hand_friction=-0.1)
+
+
+def test_contact_model_reaches_the_compiled_geoms(cube_scene):
+    model, cfg = cube_scene.model, cube_scene.config
+    obj = model.geom("object_geom")
+    assert int(obj.condim[0]) == cfg.object_condim == 6
+    np.testing.assert_allclose(obj.friction[1:], [cfg.object_torsional_friction, cfg.object_rolling_friction])
+    for body in cube_scene.robot.agent("catcher").hand_bodies:
+        for g in np.flatnonzero(model.geom_bodyid == model.body(body).id):
+            assert model.geom_friction[g, 0] == cfg.hand_friction

@@ -108,6 +108,8 @@ def test_config_validation_names_the_field():
         ScriptedThrowerConfig(joint_cost=(1.0,) * 6)
     with pytest.raises(ValueError, match="brake_time"):
         ScriptedThrowerConfig(brake_time=0.0)
+    with pytest.raises(ValueError, match="followthrough_travel"):
+        ScriptedThrowerConfig(followthrough_travel=1.5)
 
 
 def test_action_noise_disturbs_the_executed_action_only_before_the_plateau(env):
