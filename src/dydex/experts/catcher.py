@@ -252,8 +252,9 @@ class ScriptedCatcher:
         return action
 
     def _intercept(self, rows, state, pos, vel, rot) -> tuple[np.ndarray, np.ndarray]:
-        """Re-planned palm path toward the predicted meeting: the plan's position and velocity at the
-        end of the coming step. Shapes: (m, 3) each, for the rows in the boolean mask `rows`."""
+        """Re-plan the palm's path toward the predicted meeting for the rows in the boolean mask
+        `rows`; returns the desired palm position (where it is) and velocity (the plan's mean over
+        the coming step). Shapes: (m, 3) each."""
         cfg, dt = self.cfg, self.dt
         p_obj, v_obj = state.p_obj[rows], state.v_obj[rows]
         z = state.target[rows, 2] + cfg.catch_height
@@ -273,6 +274,7 @@ class ScriptedCatcher:
         far = np.linalg.norm(reach, axis=1, keepdims=True)
         palm_goal = self.p_ready[rows] + reach * np.minimum(1.0, cfg.max_reach / np.maximum(far, 1e-9))
         palm_vel = v_meet * np.asarray(cfg.give)
+        palm_vel[unreachable] = 0.0  # back to the ready pose at rest
         T = np.maximum(t, cfg.min_plan_time)
         coeffs = quintic(
             pos[rows], vel[rows], self.acc[rows], palm_goal, palm_vel, np.zeros_like(palm_vel), T
