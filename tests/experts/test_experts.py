@@ -96,6 +96,10 @@ def test_catcher_config_validation():
         ScriptedCatcherConfig(give=(0.5, 0.5))
     with pytest.raises(ValueError, match="ScriptedCatcherConfig.release_steps"):
         ScriptedCatcherConfig(release_steps=0)
+    with pytest.raises(ValueError, match="ScriptedCatcherConfig.grip"):
+        ScriptedCatcherConfig(grip=(1.0, 1.0))
+    with pytest.raises(ValueError, match="ScriptedCatcherConfig.landing"):
+        ScriptedCatcherConfig(landing=(0.0,))
 
 
 def test_eval_experts_writes_the_table(tmp_path):

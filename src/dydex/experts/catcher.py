@@ -93,6 +93,13 @@ class ScriptedCatcherConfig:
         for name in ("brake_time", "min_plan_time", "damping", "release_speed", "max_reach"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ScriptedCatcherConfig.{name} must be > 0, got {getattr(self, name)}")
+        if len(self.landing) != 2:
+            raise ValueError(f"ScriptedCatcherConfig.landing must be 2 offsets (m), got {self.landing}")
+        if self.grip is not None and len(self.grip) != 6:
+            raise ValueError(
+                "ScriptedCatcherConfig.grip must be 6 joint targets (thumb yaw, thumb pitch, index, "
+                f"middle, ring, little; radians), got {self.grip}"
+            )
         if len(self.give) != 3 or not all(0.0 <= g <= 1.5 for g in self.give):
             raise ValueError(f"ScriptedCatcherConfig.give must be 3 fractions in [0, 1.5], got {self.give}")
 
