@@ -8,6 +8,8 @@ dydex bc train --data out/demos.h5 --out out/bc
 dydex train cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]   # or: train paper
 dydex train --resume runs/RUN                # continue a run exactly, with its own config.json
 dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
+dydex export --checkpoint checkpoints/mappo_rgb --out out/export/mappo_rgb   # ONNX + manifest.json
+dydex deploy sim --export out/export/mappo_rgb --episodes 20 --eval          # the runtime drives the sim
 
 An error in what a command was given (a bad object file, a missing or damaged file, a value out
 of range) prints one line and exits with status 2; `dydex --debug ...` (or DYDEX_DEBUG=1) shows
@@ -27,6 +29,10 @@ import tyro
 
 from dydex.demos.dataset import DemosInfoConfig, info
 from dydex.demos.record import RecordConfig, record
+from dydex.deploy.export import DeployCheckConfig, ExportConfig, check
+from dydex.deploy.export import run as run_export
+from dydex.deploy.sim import DeploySimConfig
+from dydex.deploy.sim import run as run_deploy_sim
 from dydex.eval.ablate import AblateConfig, ablate
 from dydex.eval.demo import DemoConfig, demo
 from dydex.eval.evaluate import EvalConfig
@@ -67,12 +73,16 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "vision pretrain": (PretrainConfig, pretrain),
     "vision eval": (VisionEvalConfig, eval_vision),
     "vision figure": (ThrowGridConfig, throw_grid),
+    "export": (ExportConfig, run_export),
+    "deploy sim": (DeploySimConfig, run_deploy_sim),
+    "deploy check": (DeployCheckConfig, check),
 }
 # The help line of each group of nested subcommands.
 GROUPS = {
     "demos": "Human demonstrations: record them, summarise a file.",
     "bc": "The human policy pi*: train it, evaluate it.",
     "vision": "The vision encoder: pretrain it on mask labels, evaluate it per object, draw a throw.",
+    "deploy": "Deployment: check an export, drive the simulated robot through its runtime and safety layer.",
     "plot": "Figures: learning curves, the lambda_reg sweep, object paths, a two-view frame strip.",
 }
 
