@@ -60,6 +60,7 @@ def _export_onnx(module: torch.nn.Module, example: torch.Tensor, path: Path, nam
     # The encoder's input checks read shapes in Python: the trace warns that they become constants.
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter: small, no onnxscript
         torch.onnx.export(
             module,
             (example,),
