@@ -5,6 +5,8 @@ dydex view --object cube --out out/view.png
 dydex demos record --source scripted --episodes 180 --out out/demos.h5
 dydex demos info out/demos.h5
 dydex bc train --data out/demos.h5 --out out/bc
+dydex bc dagger --out out/bc_dagger           # pi* by DAgger with the scripted thrower as the expert
+dydex experts distill --out runs/experts_dagger   # the privileged experts into the pair's observations
 dydex train cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]   # or: train paper
 dydex train --resume runs/RUN                # continue a run exactly, with its own config.json
 dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
@@ -35,7 +37,7 @@ from dydex.deploy.sim import DeploySimConfig
 from dydex.deploy.sim import run as run_deploy_sim
 from dydex.eval.ablate import AblateConfig, ablate
 from dydex.eval.demo import DemoConfig, demo
-from dydex.eval.evaluate import EvalConfig
+from dydex.eval.evaluate import EvalConfig, ExpertEvalConfig
 from dydex.eval.evaluate import run as run_eval
 from dydex.eval.plots import (
     CurvesConfig,
@@ -48,7 +50,9 @@ from dydex.eval.plots import (
     trajectories,
 )
 from dydex.eval.view import ViewConfig, view
+from dydex.experts.distill import ExpertDistillConfig, distill_experts
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
+from dydex.policies.human_dagger import BCDaggerConfig, dagger_bc
 from dydex.rl.distill import DistillConfig, distill
 from dydex.vision.figure import ThrowGridConfig, throw_grid
 from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, pretrain
@@ -70,6 +74,9 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "demos info": (DemosInfoConfig, info),
     "bc train": (BCTrainConfig, train_bc),
     "bc eval": (BCEvalConfig, eval_bc),
+    "bc dagger": (BCDaggerConfig, dagger_bc),
+    "experts eval": (ExpertEvalConfig, run_eval),
+    "experts distill": (ExpertDistillConfig, distill_experts),
     "vision pretrain": (PretrainConfig, pretrain),
     "vision eval": (VisionEvalConfig, eval_vision),
     "vision figure": (ThrowGridConfig, throw_grid),
@@ -80,7 +87,8 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
 # The help line of each group of nested subcommands.
 GROUPS = {
     "demos": "Human demonstrations: record them, summarise a file.",
-    "bc": "The human policy pi*: train it, evaluate it.",
+    "bc": "The human policy pi*: train it (from demonstrations, or by DAgger), evaluate it.",
+    "experts": "The privileged expert pair: evaluate it, distil it into the policies' own observations.",
     "vision": "The vision encoder: pretrain it on mask labels, evaluate it per object, draw a throw.",
     "deploy": "Deployment: check an export, drive the simulated robot through its runtime and safety layer.",
     "plot": "Figures: learning curves, the lambda_reg sweep, object paths, a two-view frame strip.",

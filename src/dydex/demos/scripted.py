@@ -49,6 +49,7 @@ import numpy as np
 
 from dydex.demos.kinematics import HandPointKinematics, axis_angle_matrix
 from dydex.demos.rehearsal import Rehearsal
+from dydex.demos.thrower_config import ARM_DOF, HAND_DOF, ScriptedThrowerConfig
 from dydex.demos.trajectory import (
     PEAK_VELOCITY_FACTOR,
     ballistic_velocity,
@@ -58,102 +59,9 @@ from dydex.demos.trajectory import (
 )
 from dydex.envs.handover import HandoverEnv
 
-ARM_DOF = 7
-HAND_DOF = 6
+__all__ = ["ARM_DOF", "HAND_DOF", "ScriptedThrower", "ScriptedThrowerConfig", "ThrowSample"]
+
 UP = np.array([0.0, 0.0, 1.0])
-
-
-@dataclass(frozen=True)
-class ScriptedThrowerConfig:
-    """The scripted human-like thrower. (low, high) ranges are sampled uniformly, per throw."""
-
-    reaction_delay: tuple[float, float] = (0.10, 0.30)
-    """Seconds the arm rests in the grasp pose before the wind-up starts."""
-    windup_duration: tuple[float, float] = (0.45, 0.65)
-    """Seconds of the minimum-jerk back-swing."""
-    swing_duration: tuple[float, float] = (0.24, 0.30)
-    """Seconds of the forward swing, from rest at the bottom of the back-swing to the plateau. A
-    slower swing accelerates the object less hard, so a long one (sugar box, bottle) leaves the
-    palm without tumbling: with the privileged catcher, (0.18, 0.24) s gave 92 % success on the
-    unseen objects, (0.24, 0.30) s 95 % (docs/experts.md)."""
-    flight_time: tuple[float, float] = (0.30, 0.36)
-    """Seconds from release to the object's centre passing p_target (apex 7-16 cm above the
-    release). Longer, higher arcs need a faster swing that the palm holds the object through
-    less well (docs/demos.md: 0.38-0.45 s gave 86 % within 5 cm, 0.42-0.50 s 47 %)."""
-    windup_offset: tuple[float, float, float] = (0.0, 0.0, -0.08)
-    """Back-swing: displacement of the hand from the grasp pose, world frame, metres (a dip)."""
-    amplitude: tuple[float, float] = (0.75, 1.25)
-    """Scale of `windup_offset` per throw (trial-to-trial variability of the movement's extent)."""
-    release_plateau: int = 2
-    """Control steps at the constant release joint velocity before the release."""
-    release_lead: int = 1
-    """Control steps before the release at which the fingers start to open."""
-    followthrough_duration: float = 0.30
-    """Seconds of the follow-through, from release to rest."""
-    followthrough_travel: float = 0.08
-    """The follow-through ends at q_r + qdot_r * followthrough_duration * this (joint space): how far
-    the hand carries on after the release (0.08: ~4 cm at 1.5 m/s). A person tossing to their own
-    other hand stops the tossing hand short, out of the catching hand's way; 1/3 carried the palm
-    ~15 cm on toward the catcher, to 0.22-0.25 m from its palm at the catch, and cost the
-    privileged pair 14 points on the unseen objects (docs/experts.md)."""
-    brake_time: float = 0.02
-    """The follow-through's initial deceleration is qdot_r / brake_time (0.02 s: ~8 g at 1.5 m/s)."""
-    joint_cost: tuple[float, float, float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
-    """Weights W of the release joint-velocity solve, shoulder to wrist: the wrist does less."""
-    position_gain: float = 20.0
-    """k_p, 1/s: correction of the commanded joint velocity by the joint-position tracking error."""
-    open_hand: tuple[float, float, float, float, float, float] = (0.9, 0.0, 0.0, 0.0, 0.0, 0.0)
-    """Hand joint targets after release, radians (thumb yaw, thumb pitch, index, middle, ring,
-    little): fingers extended, the thumb kept where it is so that it does not sweep the object."""
-    aim_at_release: bool = True
-    """Re-solve the launch velocity on the last step from where the object really sits in the hand."""
-    action_noise: float = 0.0
-    """Std of Gaussian noise added to the executed arm action (normalised units) before the
-    plateau, while `label` keeps the clean action: demonstrations in the style of DART (Laskey et
-    al. 2017) that also show how the thrower recovers from a disturbance, for behaviour cloning.
-    The noise is drawn per throw in advance, so rehearsals see the same disturbance."""
-    rehearsals: int = 6
-    """Most rehearsed throws per real throw: the first measures the plain ballistic aim's miss,
-    each further one tries a corrected aim point (0 or 1: the plain ballistic aim is thrown)."""
-    aim_tolerance: float = 0.01
-    """Metres: stop rehearsing once a rehearsed flight passes this close to p_target."""
-
-    def __post_init__(self) -> None:
-        for name in ("reaction_delay", "windup_duration", "swing_duration", "flight_time", "amplitude"):
-            lo, hi = getattr(self, name)
-            if not 0.0 <= lo <= hi:
-                raise ValueError(
-                    f"ScriptedThrowerConfig.{name} must satisfy 0 <= low <= high, got {(lo, hi)}"
-                )
-        for name in ("windup_duration", "swing_duration", "flight_time"):
-            if getattr(self, name)[0] <= 0:
-                raise ValueError(f"ScriptedThrowerConfig.{name} must be > 0 s, got {getattr(self, name)}")
-        if not 0.0 <= self.followthrough_travel <= 1.0:
-            raise ValueError(
-                "ScriptedThrowerConfig.followthrough_travel must be in [0, 1], "
-                f"got {self.followthrough_travel}"
-            )
-        for name in ("followthrough_duration", "brake_time"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"ScriptedThrowerConfig.{name} must be > 0 s, got {getattr(self, name)}")
-        if not self.aim_tolerance >= 0:
-            raise ValueError(f"ScriptedThrowerConfig.aim_tolerance must be >= 0 m, got {self.aim_tolerance}")
-        if self.position_gain < 0:
-            raise ValueError(
-                f"ScriptedThrowerConfig.position_gain must be >= 0 1/s, got {self.position_gain}"
-            )
-        for name, size in (("windup_offset", 3), ("joint_cost", ARM_DOF), ("open_hand", HAND_DOF)):
-            if len(getattr(self, name)) != size:
-                raise ValueError(
-                    f"ScriptedThrowerConfig.{name} must have {size} entries, got {getattr(self, name)}"
-                )
-        if min(self.joint_cost) <= 0:
-            raise ValueError(f"ScriptedThrowerConfig.joint_cost must be > 0, got {self.joint_cost}")
-        if not self.action_noise >= 0:
-            raise ValueError(f"ScriptedThrowerConfig.action_noise must be >= 0, got {self.action_noise}")
-        for name in ("release_plateau", "release_lead", "rehearsals"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"ScriptedThrowerConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -232,6 +140,8 @@ class ScriptedThrower:
         self.label = np.zeros((n, 13))
         """The clean action of the last `act()` (what demonstrations record). Shape: (n, 13)."""
         self.planned = np.zeros(n, dtype=bool)
+        self.progress = np.zeros(n, dtype=np.int64)
+        """The plan step being followed when `track` is "progress"."""
 
     # ------------------------------------------------------------------ planning
 
@@ -250,6 +160,7 @@ class ScriptedThrower:
                 if self.cfg.rehearsals:
                     self._refine_aim(e, i, kin, rehearsal, qpos, throw, target)
         self.planned[env_ids] = True
+        self.progress[env_ids] = -1
 
     def _sample(self) -> ThrowSample:
         cfg, rng = self.cfg, self.rng
@@ -334,7 +245,11 @@ class ScriptedThrower:
         plan = np.empty((t.size, ARM_DOF))
         plan[phase == 0] = q0
         w = phase == 1
-        plan[w] = minimum_jerk(q0, q_b, throw.windup, t[w] - t_windup0)[0]
+        if cfg.windup_start_speed > 0:
+            v0 = cfg.windup_start_speed * (q_b - q0) / throw.windup
+            plan[w] = eval_quintic(quintic(q0, v0, zero, q_b, zero, zero, throw.windup), t[w] - t_windup0)[0]
+        else:
+            plan[w] = minimum_jerk(q0, q_b, throw.windup, t[w] - t_windup0)[0]
         w = phase == 2
         plan[w] = eval_quintic(swing, t[w] - t_bottom)[0]
         w = phase == 3
@@ -399,6 +314,18 @@ class ScriptedThrower:
         noisy[:, :ARM_DOF] = np.clip(action[:, :ARM_DOF] + on * self.noise[rows, k], -1.0, 1.0)
         return noisy
 
+    def _advance(self, q: np.ndarray) -> np.ndarray:
+        """`progress` one step on where `q` is within `track_tolerance` of it, else the nearest of
+        the next 4 plan steps to `q` (ties: the later). Shape: (n, 7) -> (n,)."""
+        rows, last = np.arange(len(q)), self.q_plan.shape[1] - 2
+        steps = np.clip(self.progress[:, None] + np.arange(4), 0, last)
+        dist = np.linalg.norm(self.q_plan[rows[:, None], steps] - q[:, None], axis=2)
+        nearest = steps[rows, 3 - np.argmin(dist[:, ::-1] - 1e-9 * np.arange(4)[::-1], axis=1)]
+        on_time = np.minimum(self.progress + 1, last)
+        close = np.linalg.norm(self.q_plan[rows, on_time] - q, axis=1) <= self.cfg.track_tolerance
+        self.progress = np.where(close, on_time, np.maximum(nearest, self.progress))
+        return np.minimum(self.progress + self.cfg.track_lead, last)
+
     def act(self) -> np.ndarray:
         """The thrower's normalised action to execute in the coming control step (disturbed when
         `action_noise` > 0; the clean one is left in `label`). Shape: (num_envs, 13)."""
@@ -406,12 +333,12 @@ class ScriptedThrower:
         fresh = np.flatnonzero((env.episode_length == 0) | ~self.planned)
         if fresh.size:
             self.plan(fresh)
-        k = env.episode_length
+        q = env.gather("qpos")[:, self.arm_qpos]
+        k = env.episode_length if self.cfg.track == "time" else self._advance(q)
         if self.cfg.aim_at_release:
             for g, kin in zip(env.groups, self._kin, strict=True):
                 for i in np.flatnonzero(k[g.env_ids] == self.release_step[g.env_ids] - 1):
                     self.aim_release(int(g.env_ids[i]), kin, g.sim.qpos[i].copy())
-        q = env.gather("qpos")[:, self.arm_qpos]
         rows = np.arange(env.num_envs)
         self.label = self.command(rows, k, q)
         return self.perturb(rows, k, self.label)

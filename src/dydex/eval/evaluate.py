@@ -283,6 +283,17 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.seed must be >= 0, got {self.seed}")
 
 
+@dataclass
+class ExpertEvalConfig(EvalConfig):
+    """Evaluate the privileged expert pair per object (`dydex eval --experts`): the ceiling a
+    learned pair is compared with on the same seeds."""
+
+    experts: bool = True
+    """Evaluate the expert pair (False: the checkpoint, as `dydex eval`)."""
+    out: Path = Path("out/eval_experts")
+    """Directory for eval.md, eval.csv, eval.json and videos/."""
+
+
 def episode_budgets(episodes: int, envs_per_object: int, num_objects: int) -> np.ndarray:
     """Episodes of each eval env so that every object gets exactly `episodes`: env i (object
     i mod K, the j = i // K-th env of it) runs episodes // P, plus one if j < episodes mod P, with

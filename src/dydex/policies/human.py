@@ -286,6 +286,11 @@ class BCEvalConfig:
     """Also measure the scripted thrower on the same seed."""
     figure: Path | None = None
     """Write the hand and object trajectories of some throws of each thrower here (PNG)."""
+    randomize: bool = False
+    """Domain randomisation on (observation and action noise included) for both throwers."""
+    out: Path | None = None
+    """Write `bc_eval.json` here: within_5cm, within_10cm (pi*'s closest approach to p_target),
+    scripted_within_5cm, scripted_within_10cm, per object and pooled."""
     num_threads: int = 0
     """Simulation threads (0: one per CPU)."""
 
@@ -320,14 +325,13 @@ def eval_bc(cfg: BCEvalConfig) -> str:
         lines.append(f"MSE on {cfg.data}: {_mse(policy, x, y):.5f} ({len(x)} steps)")
     elif "final" in resolved:
         f = resolved["final"]
-        lines.append(
-            f"training: train MSE {f['train_mse']:.5f}, val MSE {f['val_mse']:.5f} after {f['epoch']} epochs"
-        )
+        after = f"{f['epoch']} epochs" if "epoch" in f else f"{f.get('round', '?')} DAgger rounds"
+        lines.append(f"training: train MSE {f['train_mse']:.5f}, val MSE {f['val_mse']:.5f} after {after}")
     lines.append("sigma: " + " ".join(f"{s:.3f}" for s in policy.std.tolist()))
     results = {}
     runs = [("pi*", human_thrower_fn(policy))]
     for name, make in runs + ([("scripted", None)] if cfg.compare_scripted else []):
-        env = make_env(cfg.objects, cfg.num_envs, False, cfg.num_threads, cfg.seed)
+        env = make_env(cfg.objects, cfg.num_envs, cfg.randomize, cfg.num_threads, cfg.seed)
         thrower = make if make is not None else scripted_thrower_fn(env, ScriptedThrowerConfig(), cfg.seed)
         results[name] = run_episodes(env, thrower, cfg.episodes_per_object, cfg.seed, progress=True)
         lines += ["", format_table(summarize(results[name]), name)]
@@ -337,4 +341,39 @@ def eval_bc(cfg: BCEvalConfig) -> str:
         order = [k for k in ("scripted", "pi*") if k in results]
         plot_trajectories({k: results[k] for k in order}, cfg.figure)
         lines.append(f"\nfigure: {cfg.figure}")
+    if cfg.out is not None:
+        path = write_bc_eval(cfg, {k: summarize(v) for k, v in results.items()})
+        lines.append(f"\nwritten: {path}")
     return "\n".join(lines)
+
+
+def write_bc_eval(cfg: BCEvalConfig, summaries: dict) -> Path:
+    """`cfg.out/bc_eval.json` from per-thrower `demos.evaluate.summarize` results."""
+
+    def shares(s) -> dict:
+        return {
+            "within_5cm": s.closest_within[0.05],
+            "within_10cm": s.closest_within[0.10],
+            "aimed_within_5cm": s.aimed_within[0.05],
+            "median_closest_m": s.median_closest,
+            "throws": s.n,
+        }
+
+    mine = summaries["pi*"]
+    result = {
+        "checkpoint": str(cfg.checkpoint),
+        "objects": cfg.objects,
+        "randomize": cfg.randomize,
+        "seed": cfg.seed,
+        "episodes_per_object": cfg.episodes_per_object,
+        **{k: v for k, v in shares(mine["all"]).items() if k != "throws"},
+        "per_object": {name: shares(s) for name, s in mine.items() if name != "all"},
+    }
+    if "scripted" in summaries:
+        base = summaries["scripted"]
+        result["scripted_within_5cm"] = base["all"].closest_within[0.05]
+        result["scripted_within_10cm"] = base["all"].closest_within[0.10]
+        result["scripted_per_object"] = {name: shares(s) for name, s in base.items() if name != "all"}
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    write_json(Path(cfg.out) / "bc_eval.json", result)
+    return Path(cfg.out) / "bc_eval.json"

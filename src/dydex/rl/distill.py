@@ -22,6 +22,7 @@ are written atomically; running the same command again continues from the last f
 from __future__ import annotations
 
 import copy
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,33 +84,24 @@ class DistillConfig:
             raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
 
 
-class Distiller:
-    """State of one DAgger run (see the module doc)."""
+class DAgger:
+    """Rounds of DAgger into a student actor pair: roll out, label, aggregate, fit, save.
 
-    def __init__(self, cfg: DistillConfig) -> None:
-        from dydex.eval.evaluate import checkpoint_file, load_agents, run_config, run_env_config
+    A subclass sets `env`, `student` (agent -> `rl.mappo.Agent`, the actors learn), `optimizers`
+    and `config` (the run's config.json) and implements `labels()`: the teacher's actions at the
+    env's current state, clipped to the action bounds. `cfg` needs the fields of `DistillConfig`
+    that the loop reads (rounds, steps_per_round, beta_decay, epochs, minibatch_size, lr, seed,
+    time_budget_s, out) and may set `lr_final`: the learning rate then falls from `lr` to it along
+    a cosine within every round (constant without it).
+    """
 
+    env: HandoverEnv
+    student: dict
+    optimizers: dict[str, torch.optim.Optimizer]
+    config: dict
+
+    def _setup(self, cfg) -> None:
         self.cfg = cfg
-        if cfg.torch_threads:
-            torch.set_num_threads(cfg.torch_threads)
-        teacher_file = checkpoint_file(cfg.teacher)
-        self.teacher_config = run_config(teacher_file)
-        if self.teacher_config["algo"]["algo"] != "mappo":
-            raise ValueError("DistillConfig.teacher must be a mappo run (two agents)")
-        # The teacher's env (action filter, target box, randomisation ranges) with the student's f.
-        env_cfg = run_env_config(
-            teacher_file,
-            randomization=cfg.randomization,
-            num_envs=cfg.num_envs,
-            objects=cfg.objects,
-            feature_source=cfg.feature_source,
-        )
-        self.env = HandoverEnv(env_cfg, seed=cfg.seed)
-        self.teacher, _ = load_agents(teacher_file, self.env)
-        self.student = {a: copy.deepcopy(self.teacher[a]).train() for a in AGENTS}
-        self.optimizers = {
-            a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
-        }
         self.rng = np.random.default_rng(cfg.seed)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.data: dict[str, list[np.ndarray]] = {f"{a}_{k}": [] for a in AGENTS for k in ("obs", "label")}
@@ -117,61 +109,89 @@ class Distiller:
         self.elapsed = 0.0
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
-        if (self.out / "checkpoint.pt").exists():
-            self._load()
-        else:
-            self.env.reset(seed=cfg.seed)
+
+    def labels(self) -> dict[str, np.ndarray]:
+        """The teacher's clipped actions for the coming step, per agent. Shape: (num_envs, act_dim)."""
+        raise NotImplementedError
+
+    def teacher_actions(self, labels: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """What the teacher executes where it acts (default: its labels)."""
+        return labels
+
+    def start_round(self) -> None:
+        """Called before each round's rollout (a subclass may start fresh episodes)."""
 
     # ------------------------------------------------------------------ one round
 
     def collect(self, beta: float) -> dict[str, float]:
-        """Roll out one round; aggregate (student obs, teacher label). Returns episode statistics."""
+        """Roll out one round; aggregate (student obs, teacher label). Returns episode statistics:
+        all episodes, and those in which the student acted throughout (`student_success_rate`)."""
         env = self.env
         follow_teacher = self.rng.random(env.num_envs) < beta
-        episodes = hits = successes = 0
+        episodes = hits = successes = student_episodes = student_successes = 0
+        learners = getattr(self.cfg, "agents", AGENTS)
         for _ in range(self.cfg.steps_per_round):
-            own, privileged = env.last_obs, env.privileged_observations()
+            own = env.last_obs
+            labels = self.labels()
+            teacher = self.teacher_actions(labels)
             actions = {}
             with torch.no_grad():
                 for a in AGENTS:
-                    # The env clips actions to [-1, 1]: the clipped mean is what the teacher does.
-                    teacher = self.teacher[a].actor(torch.as_tensor(privileged[a], dtype=torch.float32))
-                    label = teacher.clamp(-1.0, 1.0).numpy()
                     mine = self.student[a].actor(torch.as_tensor(own[a], dtype=torch.float32)).numpy()
                     self.data[f"{a}_obs"].append(own[a].astype(np.float32))
-                    self.data[f"{a}_label"].append(label)
-                    actions[a] = np.where(follow_teacher[:, None], label, mine).astype(np.float64)
+                    self.data[f"{a}_label"].append(labels[a].astype(np.float32))
+                    teacher_acts = follow_teacher[:, None] | (a not in learners)
+                    actions[a] = np.where(teacher_acts, teacher[a], mine).astype(np.float64)
             _, _, _, _, info = env.step(actions)
             done = info["done"]
             if done.any():
                 episodes += int(done.sum())
                 hits += int(info["hit"][done].sum())
                 successes += int(info["success"][done].sum())
+                mine = done & ~follow_teacher
+                student_episodes += int(mine.sum())
+                student_successes += int(info["success"][mine].sum())
                 # A finished env draws its next follower for the new episode.
                 follow_teacher[done] = self.rng.random(int(done.sum())) < beta
         n = max(episodes, 1)
-        return {"episodes": episodes, "hit_rate": hits / n, "success_rate": successes / n}
+        return {
+            "episodes": episodes,
+            "hit_rate": hits / n,
+            "success_rate": successes / n,
+            "student_episodes": student_episodes,
+            "student_success_rate": (
+                student_successes / student_episodes if student_episodes else float("nan")
+            ),
+        }
 
     def fit(self) -> dict[str, float]:
         """Epochs of MSE between the student's mean and the teacher's labels, per agent."""
         losses = {}
-        for a in AGENTS:
+        lr_final = getattr(self.cfg, "lr_final", None)
+        for a in getattr(self.cfg, "agents", AGENTS):
             obs = torch.as_tensor(np.concatenate(self.data[f"{a}_obs"]))
             label = torch.as_tensor(np.concatenate(self.data[f"{a}_label"]))
             actor = self.student[a].actor
-            if self.round == 0:  # the student's f is distributed differently from the teacher's
+            if self.round == 0:  # the student's observations are distributed differently from the teacher's
                 actor.obs_norm.mean.copy_(obs.double().mean(0))
                 actor.obs_norm.var.copy_(obs.double().var(0))
                 actor.obs_norm.count.fill_(float(len(obs)))
+            optimizer = self.optimizers[a]
+            mb = self.cfg.minibatch_size
+            total_steps = self.cfg.epochs * -(-len(obs) // mb)
             total, steps = 0.0, 0
             for _ in range(self.cfg.epochs):
                 order = torch.randperm(len(obs), generator=self.generator)
-                for start in range(0, len(obs), self.cfg.minibatch_size):
-                    idx = order[start : start + self.cfg.minibatch_size]
+                for start in range(0, len(obs), mb):
+                    if lr_final is not None:  # cosine from lr to lr_final over the round
+                        w = 0.5 * (1.0 + math.cos(math.pi * steps / max(total_steps - 1, 1)))
+                        for group in optimizer.param_groups:
+                            group["lr"] = lr_final + (self.cfg.lr - lr_final) * w
+                    idx = order[start : start + mb]
                     loss = torch.mean((actor(obs[idx]) - label[idx]) ** 2)
-                    self.optimizers[a].zero_grad()
+                    optimizer.zero_grad()
                     loss.backward()
-                    self.optimizers[a].step()
+                    optimizer.step()
                     total, steps = total + loss.item(), steps + 1
             losses[f"{a}_mse"] = total / max(steps, 1)
             with torch.no_grad():
@@ -188,6 +208,7 @@ class Distiller:
         self.logger = RunLogger(self.out, step_key="round", tensorboard=False, keep_until=self.round)
         while self.round < cfg.rounds:
             beta = cfg.beta_decay**self.round
+            self.start_round()
             stats = self.collect(beta)
             losses = self.fit()
             self.round += 1
@@ -201,7 +222,8 @@ class Distiller:
             self.logger.log(self.round, row)
             self._save()
             bar.update(1)
-            bar.set_postfix(mse=f"{losses['catcher_mse_final']:.4f}", hit=f"{stats['hit_rate']:.2f}")
+            mse = {k: v for k, v in losses.items() if k.endswith("_mse_final")}
+            bar.set_postfix(mse=" ".join(f"{v:.4f}" for v in mse.values()), hit=f"{stats['hit_rate']:.2f}")
             if cfg.time_budget_s and self.elapsed >= cfg.time_budget_s:
                 break
         bar.close()
@@ -211,11 +233,7 @@ class Distiller:
     # ------------------------------------------------------------------ files
 
     def _save(self) -> None:
-        config = copy.deepcopy(self.teacher_config)
-        config["env"] = to_jsonable(self.env.cfg)
-        config["distill"] = to_jsonable(self.cfg)
-        config["profile"] = f"dagger from {self.cfg.teacher}"
-        write_json(self.out / "config.json", config)
+        write_json(self.out / "config.json", self.config)
         data = {k: np.concatenate(v) for k, v in self.data.items()}
         atomic_write(self.out / "dataset.npz", lambda f: np.savez(f, **data))
         ckpt = {
@@ -244,6 +262,56 @@ class Distiller:
             self.env.reset(seed=self.cfg.seed)
         data = np.load(self.out / "dataset.npz")
         self.data = {k: [data[k]] for k in self.data}
+
+
+class Distiller(DAgger):
+    """DAgger from a teacher checkpoint on privileged observations (see the module doc)."""
+
+    def __init__(self, cfg: DistillConfig) -> None:
+        from dydex.eval.evaluate import checkpoint_file, load_agents, run_config, run_env_config
+
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        self._setup(cfg)
+        teacher_file = checkpoint_file(cfg.teacher)
+        self.teacher_config = run_config(teacher_file)
+        if self.teacher_config["algo"]["algo"] != "mappo":
+            raise ValueError("DistillConfig.teacher must be a mappo run (two agents)")
+        # The teacher's env (action filter, target box, randomisation ranges) with the student's f.
+        env_cfg = run_env_config(
+            teacher_file,
+            randomization=cfg.randomization,
+            num_envs=cfg.num_envs,
+            objects=cfg.objects,
+            feature_source=cfg.feature_source,
+        )
+        self.env = HandoverEnv(env_cfg, seed=cfg.seed)
+        self.teacher, _ = load_agents(teacher_file, self.env)
+        self.student = {a: copy.deepcopy(self.teacher[a]).train() for a in AGENTS}
+        self.optimizers = {
+            a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
+        }
+        config = copy.deepcopy(self.teacher_config)
+        config["env"] = to_jsonable(self.env.cfg)
+        config["distill"] = to_jsonable(cfg)
+        config["profile"] = f"dagger from {cfg.teacher}"
+        self.config = config
+        if (self.out / "checkpoint.pt").exists():
+            self._load()
+        else:
+            self.env.reset(seed=cfg.seed)
+
+    def labels(self) -> dict[str, np.ndarray]:
+        privileged = self.env.privileged_observations()
+        with torch.no_grad():
+            # The env clips actions to [-1, 1]: the clipped mean is what the teacher does.
+            return {
+                a: self.teacher[a]
+                .actor(torch.as_tensor(privileged[a], dtype=torch.float32))
+                .clamp(-1.0, 1.0)
+                .numpy()
+                for a in AGENTS
+            }
 
 
 def distill(cfg: DistillConfig) -> Path:

@@ -1,0 +1,173 @@
+"""`dydex experts distill`: DAgger from the privileged expert pair into the pair's own observations.
+
+    dydex experts distill --out runs/experts_dagger          # geometric f, randomisation on
+
+The teacher is `ExpertPair` (the scripted thrower and catcher, which read the true simulation
+state); the student is a pair of actors of the training checkpoint's format (`rl.mappo.Agent`,
+the cpu profile's 256-256-128 ELU networks) that see only what the policies see: the thrower
+(q_throw, p_target, f), the catcher (q_catch, p_target, tau_f), paper Eq. 2-3, with the env's
+observation noise when randomisation is on. Round k (`rl.distill.DAgger`) starts every env on a
+fresh episode (seeded by the round), lets each env follow the experts with probability
+beta_k = beta_decay^k and the student otherwise, labels every visited student observation with
+the experts' clean action (the thrower's before its optional `action_noise`), and fits the
+student's mean by MSE, the learning rate falling from `lr` to `lr_final` along a cosine within
+every round (a constant rate swung the student's success by tens of points between rounds).
+
+The result is a training checkpoint (`checkpoint.pt`, `config.json`) that `dydex eval` reads and
+`dydex train --init-from` warm-starts MAPPO from; the critics are untrained. Crash-safe: each round
+is written atomically, and the same command continues from the last finished round exactly, since
+every round starts from its own seeded reset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dydex.demos.scripted import ScriptedThrowerConfig
+from dydex.envs.config import EnvConfig, RandomizationConfig
+from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.envs.privileged import PrivilegedState
+from dydex.experts.catcher import ScriptedCatcherConfig
+from dydex.experts.pair import ExpertPair
+from dydex.rl.config import MAPPOConfig, TrainConfig
+from dydex.rl.distill import DAgger
+from dydex.rl.mappo import Agent, AgentSpec
+from dydex.serialize import to_jsonable
+
+
+@dataclass
+class ExpertDistillConfig:
+    """DAgger of the privileged experts into a student pair on the policies' own observations."""
+
+    out: Path = Path("runs/experts_dagger")
+    """Run directory of the student (continued if it holds a checkpoint)."""
+    feature_source: str = "geometric"
+    """The student's feature source (f)."""
+    objects: str = "train"
+    """Objects of the distillation env."""
+    num_envs: int = 72
+    """Parallel envs (spread over the objects)."""
+    rounds: int = 12
+    """DAgger rounds."""
+    steps_per_round: int = 180
+    """Control steps rolled out per round (180: one 3 s episode per env)."""
+    beta_decay: float = 0.5
+    """beta_k = beta_decay^k: the share of envs that follow the experts in round k."""
+    epochs: int = 6
+    """Epochs over the aggregated dataset per round."""
+    minibatch_size: int = 1024
+    """Samples per gradient step."""
+    lr: float = 1e-3
+    """Adam learning rate at the start of each round."""
+    lr_final: float = 1e-4
+    """Learning rate at the end of each round (cosine decay)."""
+    seed: int = 0
+    """Seed of the env, the experts' variability, the follower choice and the minibatches."""
+    randomization: bool = True
+    """Domain randomisation on while distilling (the observation noise included)."""
+    action_filter: tuple[float, float] = (1.0, 1.0)
+    """EnvConfig.action_filter of the distillation env (and of the checkpoint's env)."""
+    hidden: tuple[int, ...] = (256, 256, 128)
+    """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
+    init_std: float = 0.05
+    """The student's sigma (normalised action units): MAPPO's exploration noise when it starts
+    from this checkpoint."""
+    agents: tuple[str, ...] = AGENTS
+    """The agents that learn; the others are always the experts (the catcher alone: a catcher
+    prior measured with the scripted thrower)."""
+    time_budget_s: float = 0.0
+    """Stop after the round that passes this many seconds (0: no limit)."""
+    torch_threads: int = 1
+    """torch intra-op threads."""
+    thrower: ScriptedThrowerConfig = field(default_factory=ScriptedThrowerConfig)
+    """The scripted thrower."""
+    catcher: ScriptedCatcherConfig = field(default_factory=ScriptedCatcherConfig)
+    """The scripted catcher."""
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"ExpertDistillConfig.seed must be >= 0, got {self.seed}")
+        for name in ("num_envs", "rounds", "steps_per_round", "epochs", "minibatch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"ExpertDistillConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.beta_decay <= 1.0:
+            raise ValueError(f"ExpertDistillConfig.beta_decay must be in [0, 1], got {self.beta_decay}")
+        if not 0 < self.lr_final <= self.lr:
+            raise ValueError(
+                f"ExpertDistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr, "
+                f"got lr {self.lr}, lr_final {self.lr_final}"
+            )
+        if self.time_budget_s < 0:
+            raise ValueError(f"ExpertDistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+        if not self.agents or set(self.agents) - set(AGENTS):
+            raise ValueError(f"ExpertDistillConfig.agents must be among {AGENTS}, got {self.agents}")
+        if not self.init_std > 0:
+            raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
+
+    def env_config(self) -> EnvConfig:
+        """The distillation env (also the env recorded in the student's config.json)."""
+        return EnvConfig(
+            num_envs=self.num_envs,
+            objects=self.objects,
+            feature_source=self.feature_source,
+            action_filter=self.action_filter,
+            randomization=RandomizationConfig(enabled=self.randomization),
+        )
+
+
+class ExpertDistiller(DAgger):
+    """One DAgger run from the expert pair (module doc)."""
+
+    def __init__(self, cfg: ExpertDistillConfig) -> None:
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        self._setup(cfg)
+        torch.manual_seed(cfg.seed)
+        self.env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
+        self.env.reset(seed=cfg.seed)
+        self.pair = ExpertPair(self.env, cfg.seed, thrower=cfg.thrower, catcher=cfg.catcher)
+        algo = MAPPOConfig(hidden=cfg.hidden, init_std=cfg.init_std, lambda_reg=0.0)
+        state_dim = self.env.state_space.shape[0]
+        self.student = {
+            a: Agent(
+                AgentSpec(
+                    a, self.env.observation_spaces[a].shape[0], self.env.action_spaces[a].shape[0], state_dim
+                ),
+                algo,
+            )
+            for a in AGENTS
+        }
+        self.optimizers = {
+            a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
+        }
+        train_cfg = TrainConfig(
+            env=replace(cfg.env_config(), num_envs=cfg.num_envs), algo=algo, seed=cfg.seed, profile="experts"
+        )
+        self.config = to_jsonable(train_cfg) | {"distill": to_jsonable(cfg), "teacher": "experts"}
+        self.config["profile"] = "dagger from the privileged experts"
+        if (self.out / "checkpoint.pt").exists():
+            self._load()
+
+    def start_round(self) -> None:
+        # Fresh episodes and thrower variability per round: a resumed run repeats them exactly.
+        seed = [self.cfg.seed, self.round]
+        self.env.reset(seed=int(np.random.SeedSequence(seed).generate_state(1)[0]))
+        self.pair.thrower.scripted.rng = np.random.default_rng(seed)
+        self.pair.thrower.scripted.planned[:] = False
+
+    def labels(self) -> dict[str, np.ndarray]:
+        state = PrivilegedState.from_env(self.env)
+        self._executed = self.pair.thrower.act(state)
+        return {"thrower": self.pair.thrower.scripted.label.copy(), "catcher": self.pair.catcher.act(state)}
+
+    def teacher_actions(self, labels: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {"thrower": self._executed, "catcher": labels["catcher"]}
+
+
+def distill_experts(cfg: ExpertDistillConfig) -> Path:
+    """Run (or continue) the distillation; return the student's run directory."""
+    return ExpertDistiller(cfg).run()

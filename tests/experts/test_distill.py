@@ -1,0 +1,188 @@
+"""DAgger from the privileged experts (`dydex experts distill`) and pi* by DAgger (`dydex bc dagger`):
+labels, exact resume, loadable results, the thrower's state-indexed tracking."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dydex.demos.evaluate import make_env
+from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
+from dydex.envs.handover import AGENTS
+from dydex.eval.evaluate import load_agents
+from dydex.experts.distill import ExpertDistillConfig, ExpertDistiller, distill_experts
+from dydex.policies.human import BCEvalConfig, eval_bc, load_human_policy
+from dydex.policies.human_dagger import BCDaggerConfig, HumanDagger, dagger_bc
+
+FAST = dict(rehearsals=1)  # one rehearsal: the plain ballistic aim, fast planning
+
+
+def _expert_cfg(out, rounds, **kw) -> ExpertDistillConfig:
+    return ExpertDistillConfig(
+        out=out,
+        objects="cube,sphere",
+        num_envs=2,
+        rounds=rounds,
+        steps_per_round=12,
+        epochs=2,
+        minibatch_size=8,
+        thrower=ScriptedThrowerConfig(**FAST),
+        **kw,
+    )
+
+
+def test_expert_dagger_labels_are_the_experts_clean_actions(tmp_path):
+    d = ExpertDistiller(_expert_cfg(tmp_path, 1))
+    d.start_round()
+    labels = d.labels()
+    assert set(labels) == set(AGENTS)
+    np.testing.assert_array_equal(labels["thrower"], d.pair.thrower.scripted.label)
+    for a in AGENTS:
+        assert labels[a].shape == (2, 13) and np.abs(labels[a]).max() <= 1.0
+
+
+def test_expert_dagger_resumes_exactly_and_writes_a_loadable_pair(tmp_path):
+    straight = tmp_path / "straight"
+    distill_experts(_expert_cfg(straight, 2))
+    split = tmp_path / "split"
+    distill_experts(_expert_cfg(split, 1))
+    distill_experts(_expert_cfg(split, 2))  # continues after round 1
+    a, b = (torch.load(p / "checkpoint.pt", weights_only=False) for p in (straight, split))
+    for agent in AGENTS:
+        for k, v in a["agents"][agent].items():
+            torch.testing.assert_close(v, b["agents"][agent][k], rtol=0, atol=0)
+    da, db = np.load(straight / "dataset.npz"), np.load(split / "dataset.npz")
+    assert da["catcher_obs"].shape == (48, 64)  # 2 rounds x 12 steps x 2 envs, the catcher's 64-dim obs
+    np.testing.assert_array_equal(da["catcher_label"], db["catcher_label"])
+    config = json.loads((straight / "config.json").read_text())
+    assert config["teacher"] == "experts" and config["algo"]["hidden"] == [256, 256, 128]
+    d = ExpertDistiller(_expert_cfg(tmp_path / "probe", 1))
+    agents, algo = load_agents(straight, d.env)
+    assert algo == "mappo" and set(agents) == set(AGENTS)
+    std = agents["catcher"].actor.log_std.exp()
+    torch.testing.assert_close(std, torch.full_like(std, 0.05))  # init_std: MAPPO's starting sigma
+
+
+def test_expert_dagger_trains_only_the_chosen_agents(tmp_path):
+    d = ExpertDistiller(_expert_cfg(tmp_path, 1, agents=("catcher",)))
+    before = {k: v.clone() for k, v in d.student["thrower"].state_dict().items()}
+    d.start_round()
+    d.collect(beta=0.0)  # the student acts, but the thrower is always the expert
+    d.fit()
+    after = d.student["thrower"].state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    with pytest.raises(ValueError, match="agents"):
+        _expert_cfg(tmp_path, 1, agents=("juggler",))
+    with pytest.raises(ValueError, match="lr_final"):
+        _expert_cfg(tmp_path, 1, lr_final=1.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env("cube", 1, randomize=False, num_threads=1, seed=0)
+
+
+def test_progress_tracking_follows_the_clock_while_the_arm_keeps_up(env):
+    env.reset(seed=0)
+    th = ScriptedThrower(env, ScriptedThrowerConfig(track="progress", **FAST), seed=0)
+    hold = env.hold_action()["catcher"]
+    for _ in range(40):
+        action = th.act()
+        assert th.progress[0] == env.episode_length[0]  # tracking within tolerance: the clock
+        env.step({"thrower": action, "catcher": hold})
+
+
+def test_progress_tracking_waits_for_a_stalled_arm(env):
+    env.reset(seed=0)
+    cfg = ScriptedThrowerConfig(track="progress", reaction_delay=(0.0, 0.0), **FAST)
+    th = ScriptedThrower(env, cfg, seed=0)
+    still = env.hold_action()
+    seen = []
+    for _ in range(60):
+        th.act()
+        seen.append(th.progress[0])
+        env.step(still)  # the arm is held still: it never follows the plan
+    assert seen[-1] < 30 and seen[-1] == seen[-10]  # the plan waits where the arm is
+    # The label there is the plan's own velocity at that step plus the position feedback.
+    p, q = seen[-1], env.gather("qpos")[0, th.arm_qpos]
+    expect = (th.q_plan[0, p + 1] - th.q_plan[0, p]) / th.dt + cfg.position_gain * (th.q_plan[0, p] - q)
+    th.act()
+    np.testing.assert_allclose(th.label[0, :7], np.clip(expect / th.vmax, -1, 1), atol=1e-9)
+
+
+def test_windup_start_speed_starts_the_plan_at_that_share_of_the_mean_speed(env):
+    env.reset(seed=0)
+    cfg = ScriptedThrowerConfig(windup_start_speed=1.0, reaction_delay=(0.0, 0.0), rehearsals=0)
+    th = ScriptedThrower(env, cfg, seed=0)
+    th.plan(np.array([0]))
+    q = th.q_plan[0]
+    moving = np.flatnonzero(np.abs(q - q[0]).max(axis=1) > 0)
+    k0 = moving[0] - 1  # the last step at q_0
+    first = (q[k0 + 1] - q[k0]) / th.dt
+    assert np.linalg.norm(first) > 0.5 * np.linalg.norm(q[moving[0] + 20] - q[0]) / (21 * th.dt)
+    with pytest.raises(ValueError, match="windup_start_speed"):
+        ScriptedThrowerConfig(windup_start_speed=-1.0)
+    with pytest.raises(ValueError, match="track"):
+        ScriptedThrowerConfig(track="clock")
+
+
+def _bc_cfg(out, rounds) -> BCDaggerConfig:
+    return BCDaggerConfig(
+        out=out,
+        objects="cube",
+        num_envs=2,
+        rounds=rounds,
+        steps_per_round=12,
+        epochs=2,
+        minibatch_size=8,
+        thrower=ScriptedThrowerConfig(**FAST),
+    )
+
+
+def test_pi_star_dagger_labels_resume_and_sigma(tmp_path):
+    d = HumanDagger(_bc_cfg(tmp_path / "probe", 1))
+    stats = d.collect(beta=1.0)
+    assert stats["followed_expert"] == 1.0
+    x, y = d.obs[0], d.labels[0]
+    assert x.shape == (24, 19) and y.shape == (24, 13)
+    # The first step's label is the scripted thrower's clean action from the reset state.
+    probe_env = make_env("cube", 2, True, 0, 0)
+    probe_env.reset(seed=int(np.random.SeedSequence([0, 0]).generate_state(1)[0]))
+    expert = ScriptedThrower(probe_env, ScriptedThrowerConfig(**FAST), seed=0)
+    expert.rng = np.random.default_rng([0, 0])
+    expert.act()
+    np.testing.assert_allclose(y[:2], expert.label.astype(np.float32))
+
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    dagger_bc(_bc_cfg(straight, 2))
+    dagger_bc(_bc_cfg(split, 1))
+    dagger_bc(_bc_cfg(split, 2))
+    a, b = load_human_policy(straight), load_human_policy(split)
+    for k, v in a.state_dict().items():
+        torch.testing.assert_close(v, b.state_dict()[k], rtol=0, atol=0)
+    assert (a.std >= a.cfg.min_std).all() and torch.isfinite(a.std).all()
+    resolved = json.loads((straight / "config.json").read_text())
+    assert resolved["rounds"] == 2 and resolved["steps"]["train"] == 48
+
+    report = eval_bc(
+        BCEvalConfig(
+            checkpoint=straight / "policy.pt",
+            objects="cube",
+            episodes_per_object=1,
+            num_envs=1,
+            randomize=True,
+            out=tmp_path / "eval",
+        )
+    )
+    assert "DAgger rounds" in report
+    result = json.loads((tmp_path / "eval" / "bc_eval.json").read_text())
+    for key in ("within_5cm", "within_10cm", "scripted_within_5cm"):
+        assert 0.0 <= result[key] <= 1.0
+    assert result["within_5cm"] <= result["within_10cm"] and result["randomize"] is True
+    assert replace(_bc_cfg(straight, 1), rounds=3).rounds == 3
+    with pytest.raises(ValueError, match="beta_decay"):
+        replace(_bc_cfg(straight, 1), beta_decay=2.0)
