@@ -1,5 +1,6 @@
 """Bad input meets one line on stderr and exit status 2, never a traceback: the 15 cases a new user
-ran into (object files, object names, checkpoints, demonstration files, resuming a run)."""
+ran into (object files, object names, checkpoints, demonstration files, resuming a run), and
+training the regularised method without pi*."""
 
 from __future__ import annotations
 
@@ -108,6 +109,21 @@ def bad(tmp_path_factory) -> dict[str, tuple[list[str], str]]:
             ["train", "--resume", run, "--algo.lr", "0.1"],
             "algo.lr (0.0001 -> 0.1)",
         ),
+        "human regularisation without pi*": (
+            [
+                "train",
+                "cpu",
+                "--algo.human-policy",
+                "None",
+                "--env.num-envs",
+                "2",
+                "--env.objects",
+                "cube",
+                "--log-dir",
+                str(d / "runs"),
+            ],
+            "no pi* is given: pass --algo.human-policy PATH",
+        ),  # fmt: skip
     }
 
 
@@ -127,6 +143,7 @@ CASES = [
     "resume of no run",
     "resume of a damaged checkpoint",
     "resume with other settings",
+    "human regularisation without pi*",
 ]
 
 
@@ -147,7 +164,7 @@ def test_bad_input_is_one_line_and_exit_2(bad, case, capsys, monkeypatch):
 
 
 def test_every_case_is_checked(bad):
-    assert sorted(bad) == sorted(CASES) and len(CASES) == 15
+    assert sorted(bad) == sorted(CASES) and len(CASES) == 16
 
 
 def test_a_negative_seed_is_refused_while_parsing(capsys):

@@ -66,7 +66,8 @@ class MAPPOConfig:
     lambda_reg: float = 0.2
     """Human regularisation weight (Eq. 13); 0 turns it off."""
     human_policy: Path | None = None
-    """Checkpoint of the human policy pi* (`dydex bc train`); required when lambda_reg > 0."""
+    """Checkpoint of the human policy pi* (`dydex bc dagger` / `dydex bc train`); required when
+    lambda_reg > 0 (the profiles name the committed one, `checkpoints/human/policy.pt`)."""
     algo: str = "mappo"
     """The learner (`rl.algorithm.ALGORITHMS`): "mappo", two agents (CTDE); "ppo", one agent on both
     arms through `SingleAgentHandoverEnv` (the w/o multi-agent ablation); or a registered other."""
@@ -106,8 +107,11 @@ class MAPPOConfig:
             )
         if self.algo not in algorithm_names():
             raise ValueError(f"MAPPOConfig.algo must be one of {algorithm_names()}, got {self.algo!r}")
-        if self.human_policy is not None and not Path(self.human_policy).exists():
-            raise ValueError(f"MAPPOConfig.human_policy: no such file {self.human_policy}")
+        if self.human_policy is not None:
+            from dydex.checkpoints import candidates
+
+            if not any(p.exists() for p in candidates(self.human_policy)):
+                raise ValueError(f"MAPPOConfig.human_policy: no such file {self.human_policy}")
 
 
 @dataclass(frozen=True)
@@ -179,12 +183,16 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.resume: no checkpoint.pt in {self.resume}")
 
 
+HUMAN_POLICY = Path("checkpoints/human/policy.pt")
+"""The committed pi* (`dydex bc dagger`), which both profiles regularise toward (Eq. 13)."""
+
+
 def paper_profile() -> TrainConfig:
     """The paper's Table "Hyperparameters" exactly (3x512 ELU, gamma 0.995, lambda 0.95, clip 0.2,
     lr 1e-4, 8 epochs, minibatch 4096, decimation 2), with its randomisation."""
     return TrainConfig(
         env=EnvConfig(num_envs=512, objects="train", decimation=2),
-        algo=MAPPOConfig(),
+        algo=MAPPOConfig(human_policy=HUMAN_POLICY),
         profile="paper",
         iterations=10000,
     )
@@ -195,7 +203,14 @@ def cpu_profile() -> TrainConfig:
     return TrainConfig(
         env=EnvConfig(num_envs=64, objects="train", decimation=2, randomization=RandomizationConfig()),
         algo=MAPPOConfig(
-            hidden=(256, 256, 128), lr=3e-4, epochs=5, minibatch_size=1024, rollout_steps=32, init_std=0.3
+            hidden=(256, 256, 128),
+            lr=3e-4,
+            epochs=5,
+            minibatch_size=1024,
+            rollout_steps=32,
+            init_std=0.3,
+            lambda_reg=0.2,
+            human_policy=HUMAN_POLICY,
         ),
         profile="cpu",
         iterations=20000,

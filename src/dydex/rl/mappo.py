@@ -228,13 +228,19 @@ class MAPPO:
         self.thrower_agent, self.thrower_part = env.thrower_part
         self.human = None
         self.lambda_reg = cfg.lambda_reg
-        if cfg.lambda_reg > 0 and cfg.human_policy is not None:
+        if cfg.lambda_reg > 0 and cfg.human_policy is None:
+            # Never silently off: the paper's method is regularised (Eq. 13).
+            raise ValueError(
+                f"MAPPOConfig.lambda_reg is {cfg.lambda_reg} but no pi* is given: pass "
+                "--algo.human-policy PATH (written by `dydex bc dagger`; the committed one is "
+                "checkpoints/human/policy.pt) or turn the regularisation off with --algo.lambda-reg 0"
+            )
+        if cfg.lambda_reg > 0:
+            from dydex.checkpoints import locate
             from dydex.policies.human import load_human_policy
 
-            self.human = load_human_policy(cfg.human_policy).to(self.device)
-        elif cfg.lambda_reg > 0:
-            self.lambda_reg = 0.0
-            say("human regularisation off: lambda_reg > 0 but no --algo.human-policy checkpoint given")
+            found = locate(cfg.human_policy, "MAPPOConfig.human_policy")
+            self.human = load_human_policy(found).to(self.device)
         self.recorded = {"lambda_reg_effective": self.lambda_reg}
         self._clear()
 
