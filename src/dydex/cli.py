@@ -9,6 +9,7 @@ dydex bc dagger --out out/bc_dagger           # pi* by DAgger with the scripted 
 dydex experts distill --out runs/experts_dagger   # the privileged experts into the pair's observations
 dydex train cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]   # or: train paper
 dydex train --resume runs/RUN                # continue a run exactly, with its own config.json
+dydex pipeline --out runs/pipeline            # every stage from nothing to the evaluated policies
 dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
 dydex export --checkpoint checkpoints/mappo_rgb --out out/export/mappo_rgb   # ONNX + manifest.json
 dydex deploy sim --export out/export/mappo_rgb --episodes 20 --eval          # the runtime drives the sim
@@ -51,6 +52,7 @@ from dydex.eval.plots import (
 )
 from dydex.eval.view import ViewConfig, view
 from dydex.experts.distill import ExpertDistillConfig, distill_experts
+from dydex.pipeline import PipelineConfig, pipeline
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.policies.human_dagger import BCDaggerConfig, dagger_bc
 from dydex.rl.distill import DistillConfig, distill
@@ -65,6 +67,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "eval": (EvalConfig, run_eval),
     "distill": (DistillConfig, distill),
     "ablate": (AblateConfig, ablate),
+    "pipeline": (PipelineConfig, pipeline),
     "demo": (DemoConfig, demo),
     "plot curves": (CurvesConfig, curves),
     "plot sweep": (SweepConfig, sweep),

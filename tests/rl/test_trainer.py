@@ -292,3 +292,25 @@ def test_bare_cli_resume_after_kill_9_and_sigterm_matches_the_uninterrupted_run(
         time.sleep(0.001)
     twice.send_signal(signal.SIGTERM)
     assert twice.wait(60) == -signal.SIGTERM
+
+
+def test_critic_warmup_holds_the_actors_still_then_lets_them_learn(tmp_path):
+    algo = dataclasses.replace(tiny(tmp_path).algo, critic_warmup=2)
+    trainer = Trainer(tiny(tmp_path, algo=algo, run_name="warm"))
+    start = _params(trainer)
+    for _ in range(2):
+        trainer.collect()
+        trainer.learn()
+    warm = _params(trainer)
+    for name, value in warm.items():
+        if ".actor.net." in f".{name}" or name.endswith("log_std"):
+            assert torch.equal(value, start[name]), name  # the actors did not move
+    critic = [k for k in warm if ".critic.net." in f".{k}"]
+    assert any(not torch.equal(warm[k], start[k]) for k in critic)  # the critics learned
+    assert trainer.algorithm.updates == 2
+    trainer.collect()
+    trainer.learn()
+    moved = _params(trainer)
+    actor = [k for k in moved if ".actor.net." in f".{k}"]
+    assert any(not torch.equal(moved[k], warm[k]) for k in actor)  # after the warm-up they learn
+    assert trainer.algorithm.state_dict()["updates"] == 3

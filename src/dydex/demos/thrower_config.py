@@ -125,3 +125,25 @@ class ScriptedThrowerConfig:
         for name in ("release_plateau", "release_lead", "rehearsals"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ScriptedThrowerConfig.{name} must be >= 0, got {getattr(self, name)}")
+
+
+def teacher_config() -> ScriptedThrowerConfig:
+    """The scripted thrower as a teacher of policies without a clock (pi*, the thrower's actor).
+
+    Its action is a function of the arm's state and the throw's plan: the plan is followed from
+    the step nearest the arm ("progress", tolerance 0), the wind-up starts at once and at speed,
+    and the throw's timing and extent are fixed at the middle of the default ranges (a policy
+    that cannot see a throw's sampled durations can only learn their average). Measured with the
+    privileged catcher, randomisation on: 96.7 % success over 180 episodes, against 99.4 % for
+    the default, human-variable thrower (docs/results.md).
+    """
+    return ScriptedThrowerConfig(
+        reaction_delay=(0.0, 0.0),
+        windup_duration=(0.55, 0.55),
+        swing_duration=(0.27, 0.27),
+        flight_time=(0.33, 0.33),
+        amplitude=(1.0, 1.0),
+        windup_start_speed=1.0,
+        track="progress",
+        track_tolerance=0.0,
+    )

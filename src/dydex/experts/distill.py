@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from dydex.demos.scripted import ScriptedThrowerConfig
+from dydex.demos.thrower_config import teacher_config
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.envs.privileged import PrivilegedState
@@ -51,15 +52,17 @@ class ExpertDistillConfig:
     """Objects of the distillation env."""
     num_envs: int = 72
     """Parallel envs (spread over the objects)."""
-    rounds: int = 12
+    rounds: int = 6
     """DAgger rounds."""
     steps_per_round: int = 180
     """Control steps rolled out per round (180: one 3 s episode per env)."""
-    beta_decay: float = 0.5
-    """beta_k = beta_decay^k: the share of envs that follow the experts in round k."""
-    epochs: int = 6
+    beta_decay: tuple[float, float] = (1.0, 0.5)
+    """Per agent (thrower, catcher), beta_k = beta_decay^k: the share of envs in which that agent is
+    the expert in round k. 1 is behaviour cloning on the experts' own episodes: measured, the
+    thrower's student fell from 68 % to 10 % success when DAgger added its own states (docs/results.md)."""
+    epochs: int = 30
     """Epochs over the aggregated dataset per round."""
-    minibatch_size: int = 1024
+    minibatch_size: int = 512
     """Samples per gradient step."""
     lr: float = 1e-3
     """Adam learning rate at the start of each round."""
@@ -69,8 +72,10 @@ class ExpertDistillConfig:
     """Seed of the env, the experts' variability, the follower choice and the minibatches."""
     randomization: bool = True
     """Domain randomisation on while distilling (the observation noise included)."""
-    action_filter: tuple[float, float] = (1.0, 1.0)
-    """EnvConfig.action_filter of the distillation env (and of the checkpoint's env)."""
+    action_filter: tuple[float, float] = (1.0, 0.5)
+    """EnvConfig.action_filter of the distillation env (and of the checkpoint's env). The catcher's
+    0.5 smooths the observation noise out of its student's arm commands: measured with the scripted
+    thrower, randomisation on, its student caught 92 % with it and 37-58 % without (docs/results.md)."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
     init_std: float = 0.05
@@ -83,8 +88,8 @@ class ExpertDistillConfig:
     """Stop after the round that passes this many seconds (0: no limit)."""
     torch_threads: int = 1
     """torch intra-op threads."""
-    thrower: ScriptedThrowerConfig = field(default_factory=ScriptedThrowerConfig)
-    """The scripted thrower."""
+    thrower: ScriptedThrowerConfig = field(default_factory=teacher_config)
+    """The scripted thrower: by default its teacher form (`demos.thrower_config.teacher_config`)."""
     catcher: ScriptedCatcherConfig = field(default_factory=ScriptedCatcherConfig)
     """The scripted catcher."""
 
@@ -94,8 +99,11 @@ class ExpertDistillConfig:
         for name in ("num_envs", "rounds", "steps_per_round", "epochs", "minibatch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ExpertDistillConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.beta_decay <= 1.0:
-            raise ValueError(f"ExpertDistillConfig.beta_decay must be in [0, 1], got {self.beta_decay}")
+        if len(self.beta_decay) != 2 or not all(0.0 <= b <= 1.0 for b in self.beta_decay):
+            raise ValueError(
+                f"ExpertDistillConfig.beta_decay must be two values in [0, 1] (thrower, catcher), "
+                f"got {self.beta_decay}"
+            )
         if not 0 < self.lr_final <= self.lr:
             raise ValueError(
                 f"ExpertDistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr, "

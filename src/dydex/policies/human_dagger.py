@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
+from dydex.demos.thrower_config import teacher_config
 from dydex.policies.human import ACTION_DIM, CHECKPOINT, CONFIG, OBS_DIM, HumanPolicy, HumanPolicyConfig
 from dydex.runs import RunLogger, atomic_save, atomic_write
 from dydex.serialize import to_jsonable, write_json
@@ -49,15 +50,17 @@ class BCDaggerConfig:
     """Objects thrown."""
     num_envs: int = 72
     """Parallel envs."""
-    rounds: int = 10
+    rounds: int = 6
     """DAgger rounds."""
     steps_per_round: int = 180
     """Control steps per round (180: one 3 s episode per env)."""
-    beta_decay: float = 0.5
-    """beta_k = beta_decay^k: the share of envs following the scripted thrower in round k."""
-    epochs: int = 8
+    beta_decay: float = 1.0
+    """beta_k = beta_decay^k: the share of envs following the scripted thrower in round k (1:
+    behaviour cloning on the expert's own episodes, fresh ones every round; measured, the states
+    a clock-free student visits made the thrower's imitation worse, docs/results.md)."""
+    epochs: int = 60
     """Epochs over the aggregated labels per round."""
-    minibatch_size: int = 1024
+    minibatch_size: int = 512
     """Steps per Adam update."""
     lr: float = 1e-3
     """Adam learning rate at the start of each round."""
@@ -71,10 +74,11 @@ class BCDaggerConfig:
     """Stop after the round that passes this many seconds (0: no limit)."""
     num_threads: int = 1
     """torch CPU threads."""
-    policy: HumanPolicyConfig = field(default_factory=HumanPolicyConfig)
-    """The network."""
-    thrower: ScriptedThrowerConfig = field(default_factory=ScriptedThrowerConfig)
-    """The expert."""
+    policy: HumanPolicyConfig = field(default_factory=lambda: HumanPolicyConfig(hidden=(256, 256, 128)))
+    """The network: three hidden layers (on the same labels, 47 % of throws within 5 cm against 17 %
+    with two, randomisation off)."""
+    thrower: ScriptedThrowerConfig = field(default_factory=teacher_config)
+    """The expert: the scripted thrower's teacher form (`demos.thrower_config.teacher_config`)."""
 
     def __post_init__(self) -> None:
         if self.seed < 0:

@@ -68,6 +68,9 @@ class MAPPOConfig:
     human_policy: Path | None = None
     """Checkpoint of the human policy pi* (`dydex bc dagger` / `dydex bc train`); required when
     lambda_reg > 0 (the profiles name the committed one, `checkpoints/human/policy.pt`)."""
+    critic_warmup: int = 0
+    """Updates at the start in which only the critics learn and the actors hold still: for a run
+    warm-started from actors whose critics are untrained (`dydex experts distill`)."""
     algo: str = "mappo"
     """The learner (`rl.algorithm.ALGORITHMS`): "mappo", two agents (CTDE); "ppo", one agent on both
     arms through `SingleAgentHandoverEnv` (the w/o multi-agent ablation); or a registered other."""
@@ -88,6 +91,7 @@ class MAPPOConfig:
             "beta1": self.beta1 >= 0.0,
             "beta2": self.beta2 >= 0.0,
             "lambda_reg": 0.0 <= self.lambda_reg <= 1.0,
+            "critic_warmup": self.critic_warmup >= 0,
         }
         allowed = {
             "gamma": "[0, 1]",
@@ -96,6 +100,7 @@ class MAPPOConfig:
             "epochs": ">= 1",
             "minibatch_size": ">= 1",
             "rollout_steps": ">= 1",
+            "critic_warmup": ">= 0",
         }
         for name, ok in checks.items():
             if not ok:

@@ -123,13 +123,18 @@ class DAgger:
 
     # ------------------------------------------------------------------ one round
 
-    def collect(self, beta: float) -> dict[str, float]:
+    def collect(self, beta: float | dict[str, float]) -> dict[str, float]:
         """Roll out one round; aggregate (student obs, teacher label). Returns episode statistics:
         all episodes, and those in which the student acted throughout (`student_success_rate`)."""
         env = self.env
-        follow_teacher = self.rng.random(env.num_envs) < beta
-        episodes = hits = successes = student_episodes = student_successes = 0
         learners = getattr(self.cfg, "agents", AGENTS)
+        # One coin per env for both agents (a float beta), or one per agent (a dict of them).
+        groups = [(tuple(AGENTS), beta)] if not isinstance(beta, dict) else [((a,), beta[a]) for a in AGENTS]
+        follow: dict[str, np.ndarray] = {}
+        for names, b in groups:
+            coin = self.rng.random(env.num_envs) < b
+            follow |= dict.fromkeys(names, coin)
+        episodes = hits = successes = student_episodes = student_successes = 0
         for _ in range(self.cfg.steps_per_round):
             own = env.last_obs
             labels = self.labels()
@@ -140,7 +145,7 @@ class DAgger:
                     mine = self.student[a].actor(torch.as_tensor(own[a], dtype=torch.float32)).numpy()
                     self.data[f"{a}_obs"].append(own[a].astype(np.float32))
                     self.data[f"{a}_label"].append(labels[a].astype(np.float32))
-                    teacher_acts = follow_teacher[:, None] | (a not in learners)
+                    teacher_acts = follow[a][:, None] | (a not in learners)
                     actions[a] = np.where(teacher_acts, teacher[a], mine).astype(np.float64)
             _, _, _, _, info = env.step(actions)
             done = info["done"]
@@ -148,11 +153,12 @@ class DAgger:
                 episodes += int(done.sum())
                 hits += int(info["hit"][done].sum())
                 successes += int(info["success"][done].sum())
-                mine = done & ~follow_teacher
+                mine = done & ~np.any([follow[a] for a in learners], axis=0)
                 student_episodes += int(mine.sum())
                 student_successes += int(info["success"][mine].sum())
-                # A finished env draws its next follower for the new episode.
-                follow_teacher[done] = self.rng.random(int(done.sum())) < beta
+                # A finished env draws its next followers for the new episode.
+                for names, b in groups:
+                    follow[names[0]][done] = self.rng.random(int(done.sum())) < b
         n = max(episodes, 1)
         return {
             "episodes": episodes,
@@ -207,14 +213,19 @@ class DAgger:
         # Rows past the last saved round (a run killed between its log and its save) are dropped.
         self.logger = RunLogger(self.out, step_key="round", tensorboard=False, keep_until=self.round)
         while self.round < cfg.rounds:
-            beta = cfg.beta_decay**self.round
+            decay = cfg.beta_decay
+            beta = (
+                {a: d**self.round for a, d in zip(AGENTS, decay, strict=True)}
+                if isinstance(decay, tuple | list)
+                else decay**self.round
+            )
             self.start_round()
             stats = self.collect(beta)
             losses = self.fit()
             self.round += 1
             self.elapsed = time.perf_counter() - start
             row = {
-                "beta": beta,
+                **({f"beta_{a}": b for a, b in beta.items()} if isinstance(beta, dict) else {"beta": beta}),
                 "samples": sum(len(x) for x in self.data["thrower_obs"]),
                 "wall_clock_s": self.elapsed,
             }

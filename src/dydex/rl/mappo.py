@@ -96,6 +96,7 @@ def update(
     lambda_reg: float = 0.0,
     allreduce=None,
     human_dims: int | slice | None = None,
+    train_actor: bool = True,
 ) -> dict[str, float]:
     """K epochs of minibatch PPO on one agent's batch. Returns mean losses and statistics.
 
@@ -106,6 +107,7 @@ def update(
     `allreduce`, if given, averages gradients across processes before each optimiser step.
     `human_dims`: the KL covers these action dims (a slice, or an int for the first ones: the
     thrower's part of the single-agent ablation's 26-dim action); None: all.
+    `train_actor` False: the critic's loss alone (the actor gets no gradient and does not move).
     """
     n = batch.obs.shape[0]
     mb = min(cfg.minibatch_size, n)
@@ -125,7 +127,9 @@ def update(
             policy_loss = -surrogate.mean()
             entropy = dist.entropy().sum(-1).mean()
             loss = policy_loss - cfg.entropy_coef * entropy
-            if human_policy is not None and lambda_reg > 0.0:
+            if not train_actor:
+                loss = torch.zeros(())
+            elif human_policy is not None and lambda_reg > 0.0:
                 with torch.no_grad():
                     human = human_policy.distribution(batch.human_obs[idx])
                 k = (
@@ -242,6 +246,8 @@ class MAPPO:
             found = locate(cfg.human_policy, "MAPPOConfig.human_policy")
             self.human = load_human_policy(found).to(self.device)
         self.recorded = {"lambda_reg_effective": self.lambda_reg}
+        self.updates = 0
+        """Updates done (the critic warm-up counts them)."""
         self._clear()
 
     def _clear(self) -> None:
@@ -326,11 +332,13 @@ class MAPPO:
                 lambda_reg=self.lambda_reg,
                 human_dims=self.thrower_part,
                 allreduce=self.allreduce,
+                train_actor=self.updates >= cfg.critic_warmup,
             )
             for k, v in stats.items():
                 out[f"losses/{name}/{k}"] = v
             out[f"policy/{name}/std"] = agent.actor.log_std.exp().mean().item()
             out[f"policy/{name}/value_mean"] = values.mean().item()
+        self.updates += 1
         self._clear()
         return out
 
@@ -341,9 +349,11 @@ class MAPPO:
         return {
             "agents": {a: _to_cpu(ag.state_dict()) for a, ag in self.agents.items()},
             "optimizers": {a: _to_cpu(ag.optimizer.state_dict()) for a, ag in self.agents.items()},
+            "updates": self.updates,
         }
 
     def load_state_dict(self, state: dict) -> None:
+        self.updates = int(state.get("updates", 0))
         for a, ag in self.agents.items():
             ag.load_state_dict(state["agents"][a])
             if "optimizers" in state:

@@ -1,0 +1,216 @@
+"""`dydex pipeline`: the shipped policies from nothing, one resumable stage after another.
+
+    dydex pipeline --out runs/pipeline          # every stage; run it again to continue
+
+Stages, each a library call of its own command, in `OUT/<stage>`:
+
+    pi_star     `dydex bc dagger`: pi* from the scripted thrower (its teacher form), then
+                `dydex bc eval --randomize` (bc_eval.json beside it)
+    prior       `dydex experts distill`: both actors from the privileged experts, geometric f
+    mappo       `dydex train cpu --init-from prior`: human-regularised MAPPO (lambda_reg 0.2 toward
+                pi_star), critics warmed up first, a low initial sigma, the time budget
+    rgb         `dydex distill --teacher mappo`: the RGB student by DAgger from the geometric pair
+    eval        `dydex eval` of the geometric and the RGB pair, training and unseen objects
+
+A stage whose `DONE` file exists is skipped; one that was stopped continues where it stopped (each
+command is resumable). `OUT/pipeline.json` records each stage's wall-clock, summed over sessions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dydex.experts.distill import ExpertDistillConfig
+from dydex.policies.human_dagger import BCDaggerConfig
+from dydex.rl.distill import DistillConfig
+from dydex.serialize import write_json
+
+STAGES = ("pi_star", "prior", "mappo", "rgb", "eval")
+
+
+@dataclass
+class PipelineConfig:
+    """Reproduce the shipped policies: pi*, the experts' prior, MAPPO, the RGB student, evaluation."""
+
+    out: Path = Path("runs/pipeline")
+    """Folder of every stage's output (`OUT/<stage>`) and of pipeline.json."""
+    stages: tuple[str, ...] = STAGES
+    """Stages to run, in order (a stage needs the earlier ones' outputs)."""
+    seed: int = 0
+    """Seed of every stage."""
+    pi_star: BCDaggerConfig = field(default_factory=BCDaggerConfig)
+    """pi*'s training (its `out` is OUT/pi_star)."""
+    prior: ExpertDistillConfig = field(default_factory=ExpertDistillConfig)
+    """The experts' distillation (its `out` is OUT/prior)."""
+    mappo_time_budget_s: float = 3600.0
+    """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
+    mappo_critic_warmup: int = 20
+    """Iterations in which only the critics learn."""
+    mappo_init_std: float = 0.05
+    """The actors' sigma when MAPPO starts (the prior's own)."""
+    mappo_num_envs: int = 64
+    """Parallel envs of the MAPPO stage (the cpu profile's)."""
+    mappo_iterations: int = 20000
+    """Most MAPPO iterations (the time budget usually ends the stage first)."""
+    rgb: DistillConfig = field(default_factory=DistillConfig)
+    """The RGB distillation (its `teacher` is OUT/mappo, its `out` OUT/rgb)."""
+    eval_episodes: int = 200
+    """Episodes per object of the geometric pair's evaluation."""
+    rgb_eval_episodes: int = 100
+    """Episodes per object of the RGB pair's evaluation."""
+
+    def __post_init__(self) -> None:
+        unknown = [s for s in self.stages if s not in STAGES]
+        if unknown:
+            raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
+        if self.seed < 0:
+            raise ValueError(f"PipelineConfig.seed must be >= 0, got {self.seed}")
+        if self.mappo_time_budget_s <= 0:
+            raise ValueError(
+                f"PipelineConfig.mappo_time_budget_s must be > 0 s, got {self.mappo_time_budget_s}"
+            )
+        if self.eval_episodes < 1 or self.rgb_eval_episodes < 1:
+            raise ValueError("PipelineConfig.eval_episodes and rgb_eval_episodes must be >= 1")
+
+
+def _record(out: Path, stage: str, seconds: float) -> None:
+    path = out / "pipeline.json"
+    record = json.loads(path.read_text()) if path.is_file() else {}
+    entry = record.get(stage, {"seconds": 0.0, "sessions": 0})
+    entry = {"seconds": entry["seconds"] + seconds, "sessions": entry["sessions"] + 1}
+    write_json(path, record | {stage: entry})
+
+
+def stage_pi_star(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.policies.human import BCEvalConfig, eval_bc
+    from dydex.policies.human_dagger import dagger_bc
+
+    dagger_bc(dataclasses.replace(cfg.pi_star, out=out, seed=cfg.seed))
+    print(eval_bc(BCEvalConfig(checkpoint=out / "policy.pt", randomize=True, seed=cfg.seed, out=out)))
+
+
+def stage_prior(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.experts.distill import distill_experts
+
+    distill_experts(dataclasses.replace(cfg.prior, out=out, seed=cfg.seed))
+
+
+def mappo_config(cfg: PipelineConfig, out: Path):
+    """The MAPPO stage's TrainConfig: the cpu profile warm-started from the prior's actors."""
+    from dydex.rl.config import cpu_profile
+
+    base = cpu_profile()
+    prior_env = json.loads((cfg.out / "prior" / "config.json").read_text())["env"]
+    algo = dataclasses.replace(
+        base.algo,
+        human_policy=cfg.out / "pi_star" / "policy.pt",
+        lambda_reg=0.2,
+        critic_warmup=cfg.mappo_critic_warmup,
+        init_std=cfg.mappo_init_std,
+    )
+    env = dataclasses.replace(
+        base.env,
+        num_envs=cfg.mappo_num_envs,
+        feature_source=prior_env["feature_source"],
+        action_filter=tuple(prior_env["action_filter"]),
+    )
+    return dataclasses.replace(
+        base,
+        env=env,
+        algo=algo,
+        seed=cfg.seed,
+        init_from=cfg.out / "prior" / "checkpoint.pt",
+        iterations=cfg.mappo_iterations,
+        time_budget_s=cfg.mappo_time_budget_s,
+        log_dir=out.parent,
+        run_name=out.name,
+    )
+
+
+def stage_mappo(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.rl.config import load_run_config
+    from dydex.rl.trainer import train
+
+    if (out / "checkpoint.pt").is_file():
+        train(dataclasses.replace(load_run_config(out), time_budget_s=cfg.mappo_time_budget_s))
+    else:
+        train(mappo_config(cfg, out))
+
+
+def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.rl.distill import distill
+
+    distill(dataclasses.replace(cfg.rgb, teacher=cfg.out / "mappo", out=out, seed=cfg.seed))
+
+
+def stage_eval(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.eval.evaluate import EvalConfig
+    from dydex.eval.evaluate import run as run_eval
+
+    runs = [
+        ("geometric", cfg.out / "mappo", cfg.eval_episodes),
+        ("rgb", cfg.out / "rgb", cfg.rgb_eval_episodes),
+    ]
+    for name, checkpoint, episodes in runs:
+        for objects in ("train", "unseen"):
+            where = out / f"{name}_{objects}"
+            if (where / "eval.json").is_file():
+                continue
+            ev = EvalConfig(
+                checkpoint=checkpoint,
+                objects=objects,
+                episodes=episodes,
+                envs_per_object=min(20, episodes),
+                seed=cfg.seed,
+                human_policy=cfg.out / "pi_star" / "policy.pt",
+                out=where,
+            )
+            print(run_eval(ev))
+
+
+RUNNERS = {
+    "pi_star": stage_pi_star,
+    "prior": stage_prior,
+    "mappo": stage_mappo,
+    "rgb": stage_rgb,
+    "eval": stage_eval,
+}
+
+
+def pipeline(cfg: PipelineConfig) -> str:
+    """Run the chosen stages (skipping finished ones); returns a summary of what ran."""
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    lines = []
+    for stage in cfg.stages:
+        out = cfg.out / stage
+        if (out / "DONE").is_file():
+            lines.append(f"{stage}: done before, skipped ({out})")
+            continue
+        start = time.perf_counter()
+        try:
+            RUNNERS[stage](cfg, out)
+        finally:
+            _record(cfg.out, stage, time.perf_counter() - start)
+        if stage == "mappo" and not _mappo_finished(out, cfg.mappo_time_budget_s, cfg.mappo_iterations):
+            lines.append(f"{stage}: stopped before its budget; run the command again to continue")
+            break
+        (out / "DONE").write_text(time.strftime("%Y-%m-%d %H:%M:%S\n"))
+        lines.append(f"{stage}: done ({out})")
+    return "\n".join(lines)
+
+
+def _mappo_finished(out: Path, budget_s: float, iterations: int) -> bool:
+    """Whether the MAPPO run used its time budget or its iterations (a signal stops it early)."""
+    import csv
+
+    path = out / "progress.csv"
+    if not path.is_file():
+        return False
+    rows = list(csv.DictReader(path.open()))
+    if not rows:
+        return False
+    return float(rows[-1]["charts/wall_clock_s"]) >= budget_s or int(rows[-1]["iteration"]) >= iterations

@@ -1,0 +1,58 @@
+"""`dydex pipeline`: the stages run in order on each other's outputs, finished ones are skipped."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dydex.demos.scripted import ScriptedThrowerConfig
+from dydex.experts.distill import ExpertDistillConfig
+from dydex.pipeline import PipelineConfig, mappo_config, pipeline
+from dydex.policies.human_dagger import BCDaggerConfig
+from dydex.rl.config import load_run_config
+
+
+def _cfg(out) -> PipelineConfig:
+    small = dict(objects="cube", num_envs=2, rounds=1, steps_per_round=12, epochs=1, minibatch_size=8)
+    thrower = ScriptedThrowerConfig(rehearsals=1)
+    return PipelineConfig(
+        out=out,
+        stages=("pi_star", "prior", "mappo"),
+        pi_star=BCDaggerConfig(**small, thrower=thrower),
+        prior=ExpertDistillConfig(**small, thrower=thrower),
+        mappo_num_envs=4,
+        mappo_iterations=2,
+        mappo_critic_warmup=1,
+    )
+
+
+def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
+    # The pi* evaluation is its own command's business (tests/experts): one throw here.
+    import dydex.policies.human as human
+
+    real = human.BCEvalConfig
+    monkeypatch.setattr(
+        human, "BCEvalConfig", lambda **kw: real(**kw, objects="cube", episodes_per_object=1, num_envs=1)
+    )
+    cfg = _cfg(tmp_path)
+    report = pipeline(cfg)
+    assert [line.split(":")[0] for line in report.splitlines()] == ["pi_star", "prior", "mappo"]
+    for stage in ("pi_star", "prior", "mappo"):
+        assert (tmp_path / stage / "DONE").is_file()
+    assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
+    # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
+    run = load_run_config(tmp_path / "mappo")
+    assert run.init_from == tmp_path / "prior" / "checkpoint.pt"
+    assert run.algo.human_policy == tmp_path / "pi_star" / "policy.pt" and run.algo.lambda_reg == 0.2
+    assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.5)
+    assert mappo_config(cfg, tmp_path / "mappo").env.num_envs == 4
+    record = json.loads((tmp_path / "pipeline.json").read_text())
+    assert set(record) == {"pi_star", "prior", "mappo"} and all(v["seconds"] > 0 for v in record.values())
+    again = pipeline(cfg)
+    assert all("skipped" in line for line in again.splitlines())
+
+
+def test_unknown_stage_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="PipelineConfig.stages"):
+        PipelineConfig(out=tmp_path, stages=("pi_star", "fly"))
