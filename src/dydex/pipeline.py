@@ -7,10 +7,16 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     pi_star     `dydex bc dagger`: pi* from the scripted thrower (its teacher form), then
                 `dydex bc eval --randomize` (bc_eval.json beside it)
     prior       `dydex experts distill`: both actors from the privileged experts, geometric f
-    mappo       `dydex train cpu --init-from prior`: human-regularised MAPPO (lambda_reg 0.2 toward
-                pi_star), critics warmed up first, a low initial sigma, the time budget
-    rgb         `dydex distill --teacher mappo`: the RGB student by DAgger from the geometric pair
-    eval        `dydex eval` of the geometric and the RGB pair, training and unseen objects
+    mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
+                (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
+    rgb         `dydex distill --teacher <rgb_teacher>`: the RGB student by DAgger from the
+                geometric pair (the prior by default)
+    eval        `dydex eval` of the geometric pair (`rgb_teacher`) and of the RGB pair, training
+                and unseen objects
+
+The shipped policies are the prior (`checkpoints/mappo_cpu_geometric`) and its RGB student
+(`checkpoints/mappo_rgb`): MAPPO from the prior lost its successes within a few hundred
+iterations in every run measured (docs/results.md), so it is a stage to run, not a default.
 
 A stage whose `DONE` file exists is skipped; one that was stopped continues where it stopped (each
 command is resumable). `OUT/pipeline.json` records each stage's wall-clock, summed over sessions.
@@ -30,6 +36,7 @@ from dydex.rl.distill import DistillConfig
 from dydex.serialize import write_json
 
 STAGES = ("pi_star", "prior", "mappo", "rgb", "eval")
+DEFAULT_STAGES = ("pi_star", "prior", "rgb", "eval")
 
 
 @dataclass
@@ -38,8 +45,11 @@ class PipelineConfig:
 
     out: Path = Path("runs/pipeline")
     """Folder of every stage's output (`OUT/<stage>`) and of pipeline.json."""
-    stages: tuple[str, ...] = STAGES
-    """Stages to run, in order (a stage needs the earlier ones' outputs)."""
+    stages: tuple[str, ...] = DEFAULT_STAGES
+    """Stages to run, in order (a stage needs the earlier ones' outputs): any of pi_star, prior,
+    mappo, rgb, eval."""
+    rgb_teacher: str = "prior"
+    """The geometric pair the RGB student learns from and the eval stage measures: "prior" or "mappo"."""
     seed: int = 0
     """Seed of every stage."""
     pi_star: BCDaggerConfig = field(default_factory=BCDaggerConfig)
@@ -50,20 +60,27 @@ class PipelineConfig:
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20
     """Iterations in which only the critics learn."""
-    mappo_init_std: float = 0.05
-    """The actors' sigma when MAPPO starts (the prior's own)."""
+    mappo_init_std: float = 0.01
+    """The actors' sigma when MAPPO starts (`MAPPOConfig.warm_start_std`). Measured: at the prior's
+    0.05 the exploration noise alone took the prior pair from 57 % to 0-5 % success (docs/results.md)."""
+    mappo_lr: float = 1e-4
+    """MAPPO's learning rate (the paper's; the cpu profile's 3e-4 is for a start from scratch)."""
     mappo_num_envs: int = 64
     """Parallel envs of the MAPPO stage (the cpu profile's)."""
     mappo_iterations: int = 20000
     """Most MAPPO iterations (the time budget usually ends the stage first)."""
-    rgb: DistillConfig = field(default_factory=DistillConfig)
-    """The RGB distillation (its `teacher` is OUT/mappo, its `out` OUT/rgb)."""
+    rgb: DistillConfig = field(default_factory=lambda: DistillConfig(rounds=12))
+    """The RGB distillation (its `teacher` is OUT/<rgb_teacher>, its `out` OUT/rgb)."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
     """Episodes per object of the RGB pair's evaluation."""
 
     def __post_init__(self) -> None:
+        if self.rgb_teacher not in ("prior", "mappo"):
+            raise ValueError(
+                f"PipelineConfig.rgb_teacher must be 'prior' or 'mappo', got {self.rgb_teacher!r}"
+            )
         unknown = [s for s in self.stages if s not in STAGES]
         if unknown:
             raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
@@ -110,7 +127,8 @@ def mappo_config(cfg: PipelineConfig, out: Path):
         human_policy=cfg.out / "pi_star" / "policy.pt",
         lambda_reg=0.2,
         critic_warmup=cfg.mappo_critic_warmup,
-        init_std=cfg.mappo_init_std,
+        warm_start_std=cfg.mappo_init_std,
+        lr=cfg.mappo_lr,
     )
     env = dataclasses.replace(
         base.env,
@@ -144,7 +162,7 @@ def stage_mappo(cfg: PipelineConfig, out: Path) -> None:
 def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
     from dydex.rl.distill import distill
 
-    distill(dataclasses.replace(cfg.rgb, teacher=cfg.out / "mappo", out=out, seed=cfg.seed))
+    distill(dataclasses.replace(cfg.rgb, teacher=cfg.out / cfg.rgb_teacher, out=out, seed=cfg.seed))
 
 
 def stage_eval(cfg: PipelineConfig, out: Path) -> None:
@@ -152,7 +170,7 @@ def stage_eval(cfg: PipelineConfig, out: Path) -> None:
     from dydex.eval.evaluate import run as run_eval
 
     runs = [
-        ("geometric", cfg.out / "mappo", cfg.eval_episodes),
+        ("geometric", cfg.out / cfg.rgb_teacher, cfg.eval_episodes),
         ("rgb", cfg.out / "rgb", cfg.rgb_eval_episodes),
     ]
     for name, checkpoint, episodes in runs:
@@ -165,6 +183,7 @@ def stage_eval(cfg: PipelineConfig, out: Path) -> None:
                 objects=objects,
                 episodes=episodes,
                 envs_per_object=min(20, episodes),
+                scripted_baseline=name == "geometric",
                 seed=cfg.seed,
                 human_policy=cfg.out / "pi_star" / "policy.pt",
                 out=where,

@@ -68,6 +68,8 @@ class MAPPOConfig:
     human_policy: Path | None = None
     """Checkpoint of the human policy pi* (`dydex bc dagger` / `dydex bc train`); required when
     lambda_reg > 0 (the profiles name the committed one, `checkpoints/human/policy.pt`)."""
+    warm_start_std: float = 0.0
+    """With `TrainConfig.init_from`: the actors' sigma after the warm start (0: the checkpoint's own)."""
     critic_warmup: int = 0
     """Updates at the start in which only the critics learn and the actors hold still: for a run
     warm-started from actors whose critics are untrained (`dydex experts distill`)."""
@@ -92,6 +94,7 @@ class MAPPOConfig:
             "beta2": self.beta2 >= 0.0,
             "lambda_reg": 0.0 <= self.lambda_reg <= 1.0,
             "critic_warmup": self.critic_warmup >= 0,
+            "warm_start_std": self.warm_start_std >= 0.0,
         }
         allowed = {
             "gamma": "[0, 1]",

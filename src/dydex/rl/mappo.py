@@ -8,6 +8,7 @@ gradient-norm clipping, several epochs of shuffled minibatches over one rollout.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -127,9 +128,7 @@ def update(
             policy_loss = -surrogate.mean()
             entropy = dist.entropy().sum(-1).mean()
             loss = policy_loss - cfg.entropy_coef * entropy
-            if not train_actor:
-                loss = torch.zeros(())
-            elif human_policy is not None and lambda_reg > 0.0:
+            if human_policy is not None and lambda_reg > 0.0:
                 with torch.no_grad():
                     human = human_policy.distribution(batch.human_obs[idx])
                 k = (
@@ -141,6 +140,8 @@ def update(
                 kl_human = gaussian_kl(human, own).mean()
                 loss = (1.0 - lambda_reg) * loss + lambda_reg * kl_human
                 stats["kl_human"].append(kl_human.item())
+            if not train_actor:  # the critic's warm-up: the statistics above, no actor gradient
+                loss = torch.zeros(())
 
             value = agent.critic(batch.state[idx])
             old = batch.values[idx]
@@ -371,6 +372,9 @@ class MAPPO:
         for name, agent in self.agents.items():
             if not names or name in names:
                 agent.load_state_dict(agents[name])
+                if self.cfg.warm_start_std > 0:
+                    with torch.no_grad():
+                        agent.actor.log_std.fill_(math.log(self.cfg.warm_start_std))
 
     def modules(self) -> list[nn.Module]:
         return list(self.agents.values())
