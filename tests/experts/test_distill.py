@@ -186,3 +186,36 @@ def test_pi_star_dagger_labels_resume_and_sigma(tmp_path):
     assert replace(_bc_cfg(straight, 1), rounds=3).rounds == 3
     with pytest.raises(ValueError, match="beta_decay"):
         replace(_bc_cfg(straight, 1), beta_decay=2.0)
+
+
+def test_a_student_only_thrower_acts_with_its_network_and_does_not_learn(tmp_path):
+    first = tmp_path / "first"
+    distill_experts(_expert_cfg(first, 1))
+    cfg = _expert_cfg(
+        tmp_path / "second",
+        1,
+        agents=("catcher",),
+        student_only=("thrower",),
+        init_from=first / "checkpoint.pt",
+    )
+    d = ExpertDistiller(cfg)
+    start = torch.load(first / "checkpoint.pt", weights_only=False)["agents"]
+    for k, v in d.student["thrower"].state_dict().items():
+        torch.testing.assert_close(v, start["thrower"][k], rtol=0, atol=0)  # started from init_from
+    d.start_round()
+    own = torch.as_tensor(d.env.last_obs["thrower"], dtype=torch.float32)
+    with torch.no_grad():
+        mine = d.student["thrower"].actor(own).numpy()
+    sent, step = [], d.env.step
+    d.env.step = lambda actions: sent.append(actions) or step(actions)
+    d.collect(beta={"thrower": 1.0, "catcher": 1.0})  # even where the experts would act
+    # The env got the thrower's own action on the first step, not the expert's label.
+    np.testing.assert_allclose(sent[0]["thrower"], mine, rtol=1e-6)
+    assert not np.allclose(sent[0]["thrower"], d.data["thrower_label"][0])
+    d.fit()
+    for k, v in d.student["thrower"].state_dict().items():
+        torch.testing.assert_close(v, start["thrower"][k], rtol=0, atol=0)  # it did not learn
+    with pytest.raises(ValueError, match="student_only needs init_from"):
+        _expert_cfg(tmp_path, 1, agents=("catcher",), student_only=("thrower",))
+    with pytest.raises(ValueError, match="student_only must be agents that do not learn"):
+        _expert_cfg(tmp_path, 1, student_only=("thrower",), init_from=first / "checkpoint.pt")

@@ -83,7 +83,12 @@ class ExpertDistillConfig:
     from this checkpoint."""
     agents: tuple[str, ...] = AGENTS
     """The agents that learn; the others are always the experts (the catcher alone: a catcher
-    prior measured with the scripted thrower)."""
+    prior measured with the scripted thrower), or always their student (`student_only`)."""
+    init_from: Path | None = None
+    """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
+    student_only: tuple[str, ...] = ()
+    """Agents that always act with the student's network (from `init_from`) and do not learn: a
+    catcher learning on the throws of the thrower it will be paired with."""
     time_budget_s: float = 0.0
     """Stop after the round that passes this many seconds (0: no limit)."""
     torch_threads: int = 1
@@ -113,6 +118,14 @@ class ExpertDistillConfig:
             raise ValueError(f"ExpertDistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
         if not self.agents or set(self.agents) - set(AGENTS):
             raise ValueError(f"ExpertDistillConfig.agents must be among {AGENTS}, got {self.agents}")
+        if set(self.student_only) - set(AGENTS) or set(self.student_only) & set(self.agents):
+            raise ValueError(
+                f"ExpertDistillConfig.student_only must be agents that do not learn, got {self.student_only}"
+            )
+        if self.student_only and self.init_from is None:
+            raise ValueError("ExpertDistillConfig.student_only needs init_from (the students' networks)")
+        if self.init_from is not None and not Path(self.init_from).is_file():
+            raise ValueError(f"ExpertDistillConfig.init_from: no such checkpoint file {self.init_from}")
         if not self.init_std > 0:
             raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
 
@@ -155,6 +168,13 @@ class ExpertDistiller(DAgger):
         train_cfg = TrainConfig(
             env=replace(cfg.env_config(), num_envs=cfg.num_envs), algo=algo, seed=cfg.seed, profile="experts"
         )
+        if cfg.init_from is not None:
+            from dydex.checkpoints import load
+
+            blob = load(cfg.init_from, "ExpertDistillConfig.init_from")
+            for a in AGENTS:
+                self.student[a].load_state_dict(blob["agents"][a])
+            self.keep_norm = True  # the students' normalisers come with their networks
         self.config = to_jsonable(train_cfg) | {"distill": to_jsonable(cfg), "teacher": "experts"}
         self.config["profile"] = "dagger from the privileged experts"
         if (self.out / "checkpoint.pt").exists():

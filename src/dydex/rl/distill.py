@@ -128,6 +128,7 @@ class DAgger:
         all episodes, and those in which the student acted throughout (`student_success_rate`)."""
         env = self.env
         learners = getattr(self.cfg, "agents", AGENTS)
+        student_only = getattr(self.cfg, "student_only", ())
         # One coin per env for both agents (a float beta), or one per agent (a dict of them).
         groups = [(tuple(AGENTS), beta)] if not isinstance(beta, dict) else [((a,), beta[a]) for a in AGENTS]
         follow: dict[str, np.ndarray] = {}
@@ -145,7 +146,7 @@ class DAgger:
                     mine = self.student[a].actor(torch.as_tensor(own[a], dtype=torch.float32)).numpy()
                     self.data[f"{a}_obs"].append(own[a].astype(np.float32))
                     self.data[f"{a}_label"].append(labels[a].astype(np.float32))
-                    teacher_acts = follow[a][:, None] | (a not in learners)
+                    teacher_acts = (follow[a][:, None] | (a not in learners)) & (a not in student_only)
                     actions[a] = np.where(teacher_acts, teacher[a], mine).astype(np.float64)
             _, _, _, _, info = env.step(actions)
             done = info["done"]
@@ -153,7 +154,7 @@ class DAgger:
                 episodes += int(done.sum())
                 hits += int(info["hit"][done].sum())
                 successes += int(info["success"][done].sum())
-                mine = done & ~np.any([follow[a] for a in learners], axis=0)
+                mine = done & ~np.any([follow[a] for a in learners if a not in student_only], axis=0)
                 student_episodes += int(mine.sum())
                 student_successes += int(info["success"][mine].sum())
                 # A finished env draws its next followers for the new episode.
@@ -178,7 +179,8 @@ class DAgger:
             obs = torch.as_tensor(np.concatenate(self.data[f"{a}_obs"]))
             label = torch.as_tensor(np.concatenate(self.data[f"{a}_label"]))
             actor = self.student[a].actor
-            if self.round == 0:  # the student's observations are distributed differently from the teacher's
+            if self.round == 0 and not getattr(self, "keep_norm", False):
+                # The student's observations are distributed differently from the teacher's.
                 actor.obs_norm.mean.copy_(obs.double().mean(0))
                 actor.obs_norm.var.copy_(obs.double().var(0))
                 actor.obs_norm.count.fill_(float(len(obs)))
