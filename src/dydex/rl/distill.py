@@ -154,9 +154,9 @@ class DAgger:
                 episodes += int(done.sum())
                 hits += int(info["hit"][done].sum())
                 successes += int(info["success"][done].sum())
-                mine = done & ~np.any([follow[a] for a in learners if a not in student_only], axis=0)
-                student_episodes += int(mine.sum())
-                student_successes += int(info["success"][mine].sum())
+                by_students = done & ~np.any([follow[a] for a in learners if a not in student_only], axis=0)
+                student_episodes += int(by_students.sum())
+                student_successes += int(info["success"][by_students].sum())
                 # A finished env draws its next followers for the new episode.
                 for names, b in groups:
                     follow[names[0]][done] = self.rng.random(int(done.sum())) < b
