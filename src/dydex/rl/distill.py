@@ -273,6 +273,11 @@ class DAgger:
         self.env.load_state_dict(ckpt["env"])
         if self.env.last_obs is None:
             self.env.reset(seed=self.cfg.seed)
+        if not (self.out / "dataset.npz").is_file():
+            raise FileNotFoundError(
+                f"{self.out} holds a checkpoint but no dataset.npz: a distillation continues only in its own "
+                "run directory (committed checkpoints keep the networks, not the aggregated labels)"
+            )
         data = np.load(self.out / "dataset.npz")
         self.data = {k: [data[k]] for k in self.data}
 
