@@ -19,20 +19,12 @@ from dydex.policies.human import BCEvalConfig, eval_bc, load_human_policy
 from dydex.policies.human_dagger import BCDaggerConfig, HumanDagger, dagger_bc
 
 FAST = dict(rehearsals=1)  # one rehearsal: the plain ballistic aim, fast planning
+SMALL = dict(num_envs=2, steps_per_round=12, epochs=2, minibatch_size=8)
 
 
 def _expert_cfg(out, rounds, **kw) -> ExpertDistillConfig:
-    return ExpertDistillConfig(
-        out=out,
-        objects="cube,sphere",
-        num_envs=2,
-        rounds=rounds,
-        steps_per_round=12,
-        epochs=2,
-        minibatch_size=8,
-        thrower=ScriptedThrowerConfig(**FAST),
-        **kw,
-    )
+    thrower = ScriptedThrowerConfig(**FAST)
+    return ExpertDistillConfig(out=out, objects="cube,sphere", rounds=rounds, thrower=thrower, **SMALL, **kw)
 
 
 def test_expert_dagger_labels_are_the_experts_clean_actions(tmp_path):
@@ -131,16 +123,8 @@ def test_windup_start_speed_starts_the_plan_at_that_share_of_the_mean_speed(env)
 
 
 def _bc_cfg(out, rounds) -> BCDaggerConfig:
-    return BCDaggerConfig(
-        out=out,
-        objects="cube",
-        num_envs=2,
-        rounds=rounds,
-        steps_per_round=12,
-        epochs=2,
-        minibatch_size=8,
-        thrower=ScriptedThrowerConfig(**FAST),
-    )
+    thrower = ScriptedThrowerConfig(**FAST)
+    return BCDaggerConfig(out=out, objects="cube", rounds=rounds, thrower=thrower, **SMALL)
 
 
 def test_pi_star_dagger_labels_resume_and_sigma(tmp_path):

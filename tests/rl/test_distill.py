@@ -100,3 +100,19 @@ def test_student_env_is_the_teachers_with_the_students_features(tmp_path):
     env = Distiller(DistillConfig(**{**cfg.__dict__, "teacher": teacher})).env.cfg
     assert (env.action_filter, env.catch_start_prob, env.target_low) == ((1.0, 0.3), 0.0, (0.4, 0.15, 1.22))
     assert (env.feature_source, env.num_envs, env.objects) == ("none", 4, "cube,sphere")
+
+
+def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():
+    from dydex.rl.distill import round_schedule
+
+    optimizer = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=0.5)
+    for _ in range(2):  # every round starts again at lr
+        schedule = round_schedule(optimizer, 1e-3, 1e-4, 5)
+        seen = []
+        for _ in range(5):
+            seen.append(optimizer.param_groups[0]["lr"])
+            optimizer.step()
+            schedule.step()
+        # Hand-worked: 1e-4 + 0.9e-3 (1 + cos(pi k / 4)) / 2, k = 0..4.
+        expect = [1e-4 + 0.9e-3 * (1 + np.cos(np.pi * k / 4)) / 2 for k in range(5)]
+        np.testing.assert_allclose(seen, expect, rtol=1e-9)

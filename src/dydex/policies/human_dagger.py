@@ -22,7 +22,6 @@ round, exactly, since every round starts from its own seeded reset.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ import torch
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.demos.thrower_config import teacher_config
 from dydex.policies.human import ACTION_DIM, CHECKPOINT, CONFIG, OBS_DIM, HumanPolicy, HumanPolicyConfig
+from dydex.rl.distill import round_schedule
 from dydex.runs import RunLogger, atomic_save, atomic_write
 from dydex.serialize import to_jsonable, write_json
 
@@ -167,18 +167,15 @@ class HumanDagger:
         if self.round == 0:
             policy.obs_mean.copy_(x.mean(0))
             policy.obs_std.copy_(x.std(0, unbiased=False).clamp_min(1e-3))
-        total_steps = cfg.epochs * -(-len(x) // cfg.minibatch_size)
-        step = 0
+        steps = cfg.epochs * -(-len(x) // cfg.minibatch_size)
+        schedule = round_schedule(self.optimizer, cfg.lr, cfg.lr_final, steps)
         for _ in range(cfg.epochs):
             for batch in torch.randperm(len(x), generator=self.generator).split(cfg.minibatch_size):
-                w = 0.5 * (1.0 + math.cos(math.pi * step / max(total_steps - 1, 1)))
-                for group in self.optimizer.param_groups:
-                    group["lr"] = cfg.lr_final + (cfg.lr - cfg.lr_final) * w
                 loss = ((policy(x[batch]) - y[batch]) ** 2).mean()
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()
-                step += 1
+                schedule.step()
         with torch.no_grad():
             return float(((policy(x) - y) ** 2).mean())
 

@@ -22,7 +22,6 @@ are written atomically; running the same command again continues from the last f
 from __future__ import annotations
 
 import copy
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,6 +81,14 @@ class DistillConfig:
             raise ValueError(f"DistillConfig.lr must be > 0, got {self.lr}")
         if self.time_budget_s < 0:
             raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+
+
+def round_schedule(optimizer: torch.optim.Optimizer, lr: float, lr_final: float, steps: int):
+    """A cosine learning rate from `lr` (the first of `steps` optimiser steps) to `lr_final` (the
+    last), restarted every round. Call its `step()` after each optimiser step."""
+    for group in optimizer.param_groups:
+        group["lr"] = group["initial_lr"] = lr
+    return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps - 1, 1), eta_min=lr_final)
 
 
 class DAgger:
@@ -186,20 +193,21 @@ class DAgger:
                 actor.obs_norm.count.fill_(float(len(obs)))
             optimizer = self.optimizers[a]
             mb = self.cfg.minibatch_size
-            total_steps = self.cfg.epochs * -(-len(obs) // mb)
+            schedule = None
+            if lr_final is not None:
+                steps_in_round = self.cfg.epochs * -(-len(obs) // mb)
+                schedule = round_schedule(optimizer, self.cfg.lr, lr_final, steps_in_round)
             total, steps = 0.0, 0
             for _ in range(self.cfg.epochs):
                 order = torch.randperm(len(obs), generator=self.generator)
                 for start in range(0, len(obs), mb):
-                    if lr_final is not None:  # cosine from lr to lr_final over the round
-                        w = 0.5 * (1.0 + math.cos(math.pi * steps / max(total_steps - 1, 1)))
-                        for group in optimizer.param_groups:
-                            group["lr"] = lr_final + (self.cfg.lr - lr_final) * w
                     idx = order[start : start + mb]
                     loss = torch.mean((actor(obs[idx]) - label[idx]) ** 2)
                     optimizer.zero_grad()
                     loss.backward()
                     optimizer.step()
+                    if schedule is not None:
+                        schedule.step()
                     total, steps = total + loss.item(), steps + 1
             losses[f"{a}_mse"] = total / max(steps, 1)
             with torch.no_grad():
