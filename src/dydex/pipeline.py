@@ -135,6 +135,7 @@ def mappo_config(cfg: PipelineConfig, out: Path):
         num_envs=cfg.mappo_num_envs,
         feature_source=prior_env["feature_source"],
         action_filter=tuple(prior_env["action_filter"]),
+        thrower_history=int(prior_env.get("thrower_history", 1)),
     )
     return dataclasses.replace(
         base,

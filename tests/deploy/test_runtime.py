@@ -127,3 +127,39 @@ def test_the_default_run_config_is_read_not_assumed(exports):
     assert [rt.filter[a] for a in AGENTS] == list(run_env.action_filter)
     assert rt.manifest.history == run_env.history
     assert dataclasses.asdict(rt.safety) == dataclasses.asdict(SafetyConfig())
+
+
+def test_a_thrower_with_joint_history_gets_the_envs_frames(tmp_path):
+    # A tiny student whose thrower sees q_t, q_{t-1}, q_{t-2} (EnvConfig.thrower_history 3).
+    from dydex.demos.scripted import ScriptedThrowerConfig
+    from dydex.deploy.export import ExportConfig, export
+    from dydex.experts.distill import ExpertDistillConfig, distill_experts
+
+    cfg = ExpertDistillConfig(
+        out=tmp_path / "run", objects="cube", num_envs=1, rounds=1, steps_per_round=4, epochs=1,
+        minibatch_size=4, thrower_history=3, thrower=ScriptedThrowerConfig(rehearsals=1),
+    )  # fmt: skip
+    run = distill_experts(cfg)
+    export(ExportConfig(checkpoint=run, out=tmp_path / "export"))
+    env = HandoverEnv(run_env_config(run, randomization=False, num_envs=1, objects="cube"), seed=4)
+    assert env.layout.obs["thrower"].size("q_prev") == 26
+    pair = PolicyPair(run, env)
+    rt = Runtime(tmp_path / "export", SafetyConfig(enforce=False))
+    obs = env.reset(seed=4)
+    f_part = env.layout.obs["thrower"]["f"]
+    for step in range(12):
+        cmd = rt.step(
+            obs["thrower"][0, f_part],
+            {a: obs[a][0, env.layout.obs[a]["q"]] for a in AGENTS},
+            {a: env.joint_vel(a)[0] for a in AGENTS},
+            env.target[0],
+            (step + 1) * rt.dt,
+        )
+        obs, _, _, _, info = env.step(pair.act(env, obs)[0])
+        assert not info["done"][0]
+        idx = env.indices["thrower"]
+        ctrl = env.gather("ctrl")[0, idx.actuators[idx.arm]]
+        np.testing.assert_allclose(cmd.arm_velocity["thrower"], ctrl, atol=1e-4)
+    # The runtime's frames are the readings it was given, newest first.
+    q = env.layout.obs["thrower"]
+    np.testing.assert_allclose(rt.q_frames["thrower"].reshape(-1), q.read(obs["thrower"][0], "q_prev"))

@@ -203,3 +203,26 @@ def test_a_student_only_thrower_acts_with_its_network_and_does_not_learn(tmp_pat
         _expert_cfg(tmp_path, 1, agents=("catcher",), student_only=("thrower",))
     with pytest.raises(ValueError, match="student_only must be agents that do not learn"):
         _expert_cfg(tmp_path, 1, student_only=("thrower",), init_from=first / "checkpoint.pt")
+
+
+def test_follow_through_hands_the_thrower_to_its_student_only_after_the_release(tmp_path):
+    d = ExpertDistiller(_expert_cfg(tmp_path, 1, follow_through=1.0))
+    d.start_round()
+    scripted = d.pair.thrower.scripted
+    handed = []
+    for _ in range(90):
+        labels = d.labels()
+        mask = d.teacher_acts("thrower", np.ones((2, 1), dtype=bool))[:, 0]
+        after = scripted.step_index >= scripted.release_step + 2
+        np.testing.assert_array_equal(mask, ~after)  # the expert throws; the student follows through
+        assert d.teacher_acts("catcher", np.ones((2, 1), dtype=bool)).all()
+        handed.append(~mask)
+        d.env.step(d.teacher_actions(labels))
+    handed = np.array(handed)
+    assert handed.any(axis=0).all() and not handed[:30].any()
+    none = ExpertDistiller(_expert_cfg(tmp_path / "none", 1))
+    none.start_round()
+    none.labels()
+    assert none.teacher_acts("thrower", np.ones((2, 1), dtype=bool)).all()
+    with pytest.raises(ValueError, match=r"follow_through must be in \[0, 1\]"):
+        _expert_cfg(tmp_path, 1, follow_through=1.5)

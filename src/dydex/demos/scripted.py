@@ -142,6 +142,8 @@ class ScriptedThrower:
         self.planned = np.zeros(n, dtype=bool)
         self.progress = np.zeros(n, dtype=np.int64)
         """The plan step being followed when `track` is "progress"."""
+        self.step_index = np.zeros(n, dtype=np.int64)
+        """The plan step each env's last action was taken from (its time step, or `progress`)."""
 
     # ------------------------------------------------------------------ planning
 
@@ -335,6 +337,7 @@ class ScriptedThrower:
             self.plan(fresh)
         q = env.gather("qpos")[:, self.arm_qpos]
         k = env.episode_length if self.cfg.track == "time" else self._advance(q)
+        self.step_index = k
         if self.cfg.aim_at_release:
             for g, kin in zip(env.groups, self._kin, strict=True):
                 for i in np.flatnonzero(k[g.env_ids] == self.release_step[g.env_ids] - 1):

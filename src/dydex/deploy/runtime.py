@@ -25,7 +25,7 @@ import numpy as np
 from dydex.deploy import safety as S
 from dydex.deploy.manifest import Manifest, read_manifest
 
-OBS_PARTS = ("q", "p_target", "f", "tau_f")
+OBS_PARTS = ("q", "p_target", "f", "tau_f", "q_prev")
 """Observation parts the runtime knows how to fill (`envs.layout`)."""
 
 
@@ -119,6 +119,9 @@ class Runtime:
         self.last_velocity = {a: np.zeros(self.n_arm[a]) for a in self.agents}
         self.last_hand = {a: m.array(a, "hold_hand") for a in self.agents}
         self.last_q: dict[str, np.ndarray] | None = None
+        self.q_frames: dict[str, np.ndarray] = {}
+        """Per agent whose observation has "q_prev" (`EnvConfig.thrower_history`): the joint readings
+        of the previous steps, newest first. Shape: (frames, num_joints)."""
 
     def features(self, frame: np.ndarray) -> np.ndarray:
         """f of one frame: an image (H, W, 3) uint8 through the encoder, or the vector itself.
@@ -210,6 +213,8 @@ class Runtime:
         if not S.nonfinite_input(*q.values()):
             self.last_q = q
         velocity, hand = self._hold() if hold else self._policy(q, p_target)
+        if self.last_q is not None:
+            self._push_q(self.last_q)
         velocity, hand = self._apply_rules(velocity, hand, acted)
         for a in self.agents:
             self.last_velocity[a], self.last_hand[a] = velocity[a], hand[a]
@@ -225,6 +230,17 @@ class Runtime:
             a: self.last_hand[a].copy() for a in self.agents
         }
 
+    def _push_q(self, q: dict[str, np.ndarray]) -> None:
+        """Append this step's joint reading to the agents' "q_prev" frames (the env's order)."""
+        for a in self.agents:
+            if "q_prev" not in self.manifest.agent(a)["obs"]:
+                continue
+            start, stop = self.manifest.agent(a)["obs"]["q_prev"]
+            frames = self.q_frames.get(a)
+            if frames is None:
+                frames = np.repeat(q[a][None], (stop - start) // self.n_joints[a], 0)
+            self.q_frames[a] = np.concatenate([q[a][None], frames[:-1]])
+
     def _policy(self, q: dict[str, np.ndarray], p_target: np.ndarray):
         """The policy's commands (physical units) before the safety rules."""
         m = self.manifest
@@ -238,6 +254,12 @@ class Runtime:
                 "f": self.history[0],
                 "tau_f": self.history.reshape(-1),
             }
+            if "q_prev" in parts:  # the first step of an episode: every frame is this reading
+                start, stop = parts["q_prev"]
+                frames = self.q_frames.get(a)
+                if frames is None:
+                    frames = np.repeat(q[a][None], (stop - start) // self.n_joints[a], 0)
+                values["q_prev"] = frames.reshape(-1)
             for name, (start, stop) in parts.items():
                 if name in values:
                     o[start:stop] = values[name]

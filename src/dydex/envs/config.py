@@ -126,6 +126,11 @@ class EnvConfig:
     registered name, or "package.module:Class"."""
     history: int = 6
     """Frames of f in the catcher's observation (f_t ... f_{t-5})."""
+    thrower_history: int = 1
+    """Frames of q_throw in the thrower's observation: 1 is the paper's Eq. 2 (q_t only); h > 1
+    appends q_{t-1} ... q_{t-h+1} as observed then (same noise and bias), from which a memoryless
+    actor can tell how fast its arm answers its velocity commands (the joint-damping randomisation
+    scales the servos' gain). At reset every frame is the first observation."""
     target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
     """Lower corner of the box p_target is sampled from (world, metres), in front of the catcher's palm."""
     target_high: tuple[float, float, float] = (0.48, 0.22, 1.30)
@@ -180,6 +185,8 @@ class EnvConfig:
             raise ValueError("EnvConfig.sim_backend must name a backend, got ''")
         if self.history < 1:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
+        if not 1 <= self.thrower_history <= 16:
+            raise ValueError(f"EnvConfig.thrower_history must be in [1, 16], got {self.thrower_history}")
         for lo, hi in zip(self.target_low, self.target_high, strict=True):
             if lo > hi:
                 raise ValueError(

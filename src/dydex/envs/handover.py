@@ -34,6 +34,7 @@ from dydex.envs.config import EnvConfig
 from dydex.envs.features import FEATURE_DIM, GeometricFeatures, make_feature_source
 from dydex.envs.grasp import palm_grasp_pose, place_in_palm
 from dydex.envs.groups import RANDOMIZED_FIELDS, AgentIndices, ObjectGroups, ObjectIndices
+from dydex.envs.joint_history import JointHistory
 from dydex.envs.layout import AGENTS, layout_for
 from dydex.envs.rewards import reward_terms
 from dydex.envs.terminations import success_mask
@@ -126,6 +127,20 @@ class HandoverEnv(BatchedMARLEnv):
         """Per group, the object's pose in the catcher's palm frame when held: (offset (3,),
         rotation (3, 3)), the thrower's grasp keyframe mirrored."""
         self.unstable_count = 0
+        self.joint_history = JointHistory(lay, n) if lay.thrower_history > 1 else None
+        """The thrower's past observed q (`EnvConfig.thrower_history` > 1), else None."""
+
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        obs = super().reset(seed)
+        if self.joint_history is not None:
+            self.joint_history.reset(obs)
+        return obs
+
+    def step(self, actions: dict[str, np.ndarray]):
+        out = super().step(actions)
+        if self.joint_history is not None:
+            self.joint_history.fill(out[0], out[4])
+        return out
 
     # ------------------------------------------------------------------ reading the physics
 
@@ -262,6 +277,7 @@ class HandoverEnv(BatchedMARLEnv):
         obs = {
             "thrower": self.layout.obs["thrower"].join(
                 {"q": self.joint_pos("thrower"), "p_target": self.target, "f": self.history[:, 0]}
+                | ({} if self.joint_history is None else {"q_prev": self.joint_history.blank})
             ),
             "catcher": self.layout.obs["catcher"].join(
                 {
@@ -415,6 +431,8 @@ class HandoverEnv(BatchedMARLEnv):
         }
         if self.geometric_history is not None:
             out["arrays"]["geometric_history"] = self.geometric_history.copy()
+        if self.joint_history is not None:
+            out["joint_history"] = self.joint_history.frames.copy()
         return out | {
             "groups": self.groups.state_dict(),
             "obs_bias": {a: v.copy() for a, v in self.obs_bias.items()},
@@ -433,6 +451,8 @@ class HandoverEnv(BatchedMARLEnv):
             if "arm_command" in state:
                 self.arm_command[a][...] = state["arm_command"][a]
         self.unstable_count = state["unstable_count"]
+        if self.joint_history is not None:
+            self.joint_history.frames[...] = state["joint_history"]
 
     def close(self) -> None:
         close = getattr(self.feature_source, "close", None)

@@ -131,6 +131,8 @@ class EnvLayout:
     """The single-agent ablation's action: both actions side by side, thrower first."""
     history: int
     """Frames of f in the catcher's observation."""
+    thrower_history: int = 1
+    """Frames of q_throw in the thrower's observation (1: the paper's, q_t only)."""
 
     def features(self, agent: str) -> slice:
         """The part of `agent`'s observation that holds f (the thrower) or its history (the catcher)."""
@@ -158,15 +160,23 @@ def make_layout(
     history: int = 6,
     feature_dim: int = FEATURE_DIM,
     arm: Mapping[str, int] | int = 7,
+    thrower_history: int = 1,
 ) -> EnvLayout:
     """The layouts for observed joint counts per agent (`RobotSpec`'s 7 arm + 6 actuated hand joints),
-    the catcher's feature `history` and the feature dimension. Ints apply to both agents."""
+    the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
+    observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first). Ints
+    apply to both agents."""
     q = joints if isinstance(joints, Mapping) else dict.fromkeys(AGENTS, int(joints))
     n_arm = arm if isinstance(arm, Mapping) else dict.fromkeys(AGENTS, int(arm))
     if history < 1:
         raise ValueError(f"make_layout: history must be >= 1, got {history}")
+    if thrower_history < 1:
+        raise ValueError(f"make_layout: thrower_history must be >= 1, got {thrower_history}")
+    thrower = [("q", q["thrower"]), ("p_target", 3), ("f", feature_dim)]
+    if thrower_history > 1:
+        thrower.append(("q_prev", q["thrower"] * (thrower_history - 1)))
     obs = {
-        "thrower": Layout([("q", q["thrower"]), ("p_target", 3), ("f", feature_dim)]),
+        "thrower": Layout(thrower),
         "catcher": Layout([("q", q["catcher"]), ("p_target", 3), ("tau_f", feature_dim * history)]),
     }
     state = Layout(
@@ -188,19 +198,22 @@ def make_layout(
         joint_obs=Layout([(a, obs[a]) for a in AGENTS]),
         joint_action=Layout([(a, action[a]) for a in AGENTS]),
         history=int(history),
+        thrower_history=int(thrower_history),
     )
 
 
 def layout_for(cfg: Any, robot: Any = None) -> EnvLayout:
     """The layouts of an env built from `cfg` (an EnvConfig) with `robot` (a RobotSpec; None: the
     joint counts of the default robot, 7 arm + 6 actuated hand joints per side)."""
+    frames = cfg.thrower_history
     if robot is None:
-        return make_layout(history=cfg.history)
+        return make_layout(history=cfg.history, thrower_history=frames)
     sides = {a: robot.agent(a) for a in AGENTS}
     return make_layout(
         joints={a: len(s.joints) for a, s in sides.items()},
         history=cfg.history,
         arm={a: len(s.arm_joints) for a, s in sides.items()},
+        thrower_history=frames,
     )
 
 

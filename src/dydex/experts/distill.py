@@ -5,13 +5,18 @@
 The teacher is `ExpertPair` (the scripted thrower and catcher, which read the true simulation
 state); the student is a pair of actors of the training checkpoint's format (`rl.mappo.Agent`,
 the cpu profile's 256-256-128 ELU networks) that see only what the policies see: the thrower
-(q_throw, p_target, f), the catcher (q_catch, p_target, tau_f), paper Eq. 2-3, with the env's
-observation noise when randomisation is on. Round k (`rl.distill.DAgger`) starts every env on a
+(q_throw, p_target, f, and by default its last 3 observed q: `thrower_history`), the catcher
+(q_catch, p_target, tau_f), paper Eq. 2-3, with the env's observation noise when randomisation is
+on. Round k (`rl.distill.DAgger`) starts every env on a
 fresh episode (seeded by the round), lets each env follow the experts with probability
 beta_k = beta_decay^k and the student otherwise, labels every visited student observation with
 the experts' clean action (the thrower's before its optional `action_noise`), and fits the
 student's mean by MSE, the learning rate falling from `lr` to `lr_final` along a cosine within
 every round (a constant rate swung the student's success by tens of points between rounds).
+The thrower's expert throws in every episode (its beta is 1: DAgger on the student's own throws
+made the student worse, docs/results.md), but in a share of them (`follow_through`) its student
+takes over once the object is let go, so that the follow-through is learned on the student's own
+states.
 
 The result is a training checkpoint (`checkpoint.pt`, `config.json`) that `dydex eval` reads and
 `dydex train --init-from` warm-starts MAPPO from; the critics are untrained. Crash-safe: each round
@@ -76,6 +81,12 @@ class ExpertDistillConfig:
     """EnvConfig.action_filter of the distillation env (and of the checkpoint's env). The catcher's
     0.5 smooths the observation noise out of its student's arm commands: measured with the scripted
     thrower, randomisation on, its student caught 92 % with it and 37-58 % without (docs/results.md)."""
+    thrower_history: int = 4
+    """EnvConfig.thrower_history of the distillation env (and of the checkpoint's env): frames of
+    q_throw in the thrower's observation (1: the paper's Eq. 2). Measured with the privileged
+    catcher (docs/results.md): 4 frames with `follow_through` 0.5 gave 83.8-85.6 % success against
+    79.2 % with 1 frame; with 1 frame, DART-style noise on the teacher collapsed the student (4.6 %),
+    with 4 it did not (75.9 %): the frames tell the wind-up from the swing."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
     init_std: float = 0.05
@@ -84,6 +95,12 @@ class ExpertDistillConfig:
     agents: tuple[str, ...] = AGENTS
     """The agents that learn; the others are always the experts (the catcher alone: a catcher
     prior measured with the scripted thrower), or always their student (`student_only`)."""
+    follow_through: float = 0.5
+    """Share of episodes in which the thrower's student takes over from the expert once the expert
+    has let go (2 control steps after its release step): labels on the student's own states of the
+    follow-through and the rest after it, while the throw itself stays the expert's. Measured: a
+    student cloned on expert episodes only drifts into its own torso after the release (unintended
+    contact in 31 of 216 episodes); with 0.5, 10 of 216, and success 71 -> 79 % (docs/results.md)."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
     student_only: tuple[str, ...] = ()
@@ -126,6 +143,10 @@ class ExpertDistillConfig:
             raise ValueError("ExpertDistillConfig.student_only needs init_from (the students' networks)")
         if self.init_from is not None and not Path(self.init_from).is_file():
             raise ValueError(f"ExpertDistillConfig.init_from: no such checkpoint file {self.init_from}")
+        if not 0.0 <= self.follow_through <= 1.0:
+            raise ValueError(
+                f"ExpertDistillConfig.follow_through must be in [0, 1], got {self.follow_through}"
+            )
         if not self.init_std > 0:
             raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
 
@@ -136,6 +157,7 @@ class ExpertDistillConfig:
             objects=self.objects,
             feature_source=self.feature_source,
             action_filter=self.action_filter,
+            thrower_history=self.thrower_history,
             randomization=RandomizationConfig(enabled=self.randomization),
         )
 
@@ -186,6 +208,17 @@ class ExpertDistiller(DAgger):
         self.env.reset(seed=int(np.random.SeedSequence(seed).generate_state(1)[0]))
         self.pair.thrower.scripted.rng = np.random.default_rng(seed)
         self.pair.thrower.scripted.planned[:] = False
+
+    def teacher_acts(self, agent: str, mask: np.ndarray) -> np.ndarray:
+        if agent != "thrower" or self.cfg.follow_through == 0:
+            return mask
+        fresh = self.env.episode_length == 0
+        if not hasattr(self, "takeover"):
+            self.takeover = np.zeros(self.env.num_envs, dtype=bool)
+            fresh[:] = True
+        self.takeover[fresh] = self.rng.random(int(fresh.sum())) < self.cfg.follow_through
+        s = self.pair.thrower.scripted
+        return mask & ~(self.takeover & (s.step_index >= s.release_step + 2))[:, None]
 
     def labels(self) -> dict[str, np.ndarray]:
         state = PrivilegedState.from_env(self.env)

@@ -154,6 +154,7 @@ class DAgger:
                     self.data[f"{a}_obs"].append(own[a].astype(np.float32))
                     self.data[f"{a}_label"].append(labels[a].astype(np.float32))
                     teacher_acts = (follow[a][:, None] | (a not in learners)) & (a not in student_only)
+                    teacher_acts = self.teacher_acts(a, teacher_acts)
                     actions[a] = np.where(teacher_acts, teacher[a], mine).astype(np.float64)
             _, _, _, _, info = env.step(actions)
             done = info["done"]
@@ -177,6 +178,11 @@ class DAgger:
                 student_successes / student_episodes if student_episodes else float("nan")
             ),
         }
+
+    def teacher_acts(self, agent: str, mask: np.ndarray) -> np.ndarray:
+        """Hook: where `agent`'s teacher acts on this step, given the round's coins (`mask`,
+        Shape: (num_envs, 1)); the default keeps them."""
+        return mask
 
     def fit(self) -> dict[str, float]:
         """Epochs of MSE between the student's mean and the teacher's labels, per agent."""

@@ -1,0 +1,70 @@
+"""The thrower's past joint angles (`EnvConfig.thrower_history`): each frame is the q it observed."""
+
+import numpy as np
+import pytest
+
+from dydex.envs import EnvConfig, HandoverEnv
+from dydex.envs.layout import DEFAULT_LAYOUT, make_layout
+
+
+def _env(frames: int, **kw) -> HandoverEnv:
+    cfg = EnvConfig(num_envs=3, objects="cube,sphere", thrower_history=frames, num_threads=1, **kw)
+    return HandoverEnv(cfg, seed=3)
+
+
+def _random_actions(env: HandoverEnv, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {a: rng.uniform(-0.3, 0.3, (env.num_envs, env.layout.action[a].dim)) for a in env.possible_agents}
+
+
+def test_layout_appends_q_prev_and_keeps_the_paper_layout_by_default():
+    assert "q_prev" not in DEFAULT_LAYOUT.obs["thrower"]
+    lay = make_layout(thrower_history=4)
+    assert lay.obs["thrower"].dim == 24 + 3 * 13 and lay.obs["thrower"]["q_prev"] == slice(24, 63)
+    assert lay.state.dim == 120 + 39 and lay.state["thrower.q_prev"] == slice(24, 63)
+    assert lay.obs["catcher"] == DEFAULT_LAYOUT.obs["catcher"]
+    assert lay.state.read(np.arange(lay.state.dim), "p_obj").tolist() == [153, 154, 155]
+    for bad in (0, 17):
+        with pytest.raises(ValueError, match=r"EnvConfig.thrower_history must be in \[1, 16\]"):
+            EnvConfig(thrower_history=bad)
+
+
+def test_each_frame_is_the_q_observed_on_that_step_with_its_noise():
+    env = _env(3, episode_length_s=0.1)  # 6 control steps: resets inside the run
+    lay = env.layout.obs["thrower"]
+    obs = env.reset(seed=4)
+    q0 = lay.read(obs["thrower"], "q")
+    np.testing.assert_array_equal(lay.read(obs["thrower"], "q_prev"), np.tile(q0, 2))
+    seen = [q0.copy(), q0.copy()]  # newest first
+    rng = np.random.default_rng(0)
+    resets = 0
+    for _ in range(14):
+        obs, _, _, _, info = env.step(_random_actions(env, rng))
+        prev = np.concatenate(seen[:2], axis=1)
+        q = lay.read(obs["thrower"], "q")
+        done = info["done"]
+        if done.any():
+            resets += 1
+            np.testing.assert_array_equal(info["final_obs"]["thrower"][done, lay["q_prev"]], prev[done])
+            np.testing.assert_array_equal(
+                info["final_state"][done][:, env.layout.state["thrower"]], info["final_obs"]["thrower"][done]
+            )
+        expect = np.where(done[:, None], np.tile(q, 2), prev)
+        np.testing.assert_array_equal(lay.read(obs["thrower"], "q_prev"), expect)
+        np.testing.assert_array_equal(env.state()[:, env.layout.state["thrower"]], obs["thrower"])
+        # The observation noise is on: the frames are the noisy readings, not the simulation's q.
+        assert not np.allclose(q, env.joint_pos("thrower"), atol=1e-3)
+        seen = [q.copy(), np.where(done[:, None], q, seen[0])]
+    assert resets == 2
+
+
+def test_state_dict_carries_the_history():
+    env, other = _env(4), _env(4)
+    rng = np.random.default_rng(1)
+    env.reset(seed=5)
+    for _ in range(5):
+        env.step(_random_actions(env, rng))
+    other.reset(seed=9)
+    other.load_state_dict(env.state_dict())
+    actions = _random_actions(env, rng)
+    a, b = env.step(actions)[0], other.step(actions)[0]
+    np.testing.assert_array_equal(a["thrower"], b["thrower"])
