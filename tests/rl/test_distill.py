@@ -84,6 +84,8 @@ def test_bad_config_names_the_field():
         DistillConfig(rounds=0)
     with pytest.raises(ValueError, match=r"DistillConfig.beta_decay must be in \[0, 1\]"):
         DistillConfig(beta_decay=2.0)
+    with pytest.raises(ValueError, match="DistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr"):
+        DistillConfig(lr=1e-4, lr_final=1e-3)
 
 
 def test_student_env_is_the_teachers_with_the_students_features(tmp_path):

@@ -28,7 +28,7 @@ from gymnasium import spaces
 
 from dydex.assets.objects import resolve_objects
 from dydex.assets.scene import Scene
-from dydex.envs import terminations
+from dydex.envs import privileged, terminations
 from dydex.envs.base import BatchedMARLEnv
 from dydex.envs.config import EnvConfig
 from dydex.envs.features import FEATURE_DIM, GeometricFeatures, make_feature_source
@@ -403,21 +403,9 @@ class HandoverEnv(BatchedMARLEnv):
         return terminations.failure_masks(self, obj_pos, catcher_palm, thrower_palm, f_geo)
 
     def privileged_observations(self) -> dict[str, np.ndarray]:
-        """The current observations with f (and the catcher's history of it) from the geometric source,
-        unrendered and exact, in place of the env's own source: what a teacher trained on geometric
-        features acts on while a student learns from the rendered ones. The same noise and bias as
-        the observations. Per agent, Shape: (num_envs, obs_dim)."""
-        if self._obs is None:
-            raise RuntimeError("HandoverEnv.privileged_observations() needs reset() first")
-        out = {a: o.copy() for a, o in self._obs.items()}
-        if self.geometric_history is None:
-            return out
-        n = self.num_envs
-        own = {"thrower": self.history[:, 0], "catcher": self.history.reshape(n, -1)}
-        geo = {"thrower": self.geometric_history[:, 0], "catcher": self.geometric_history.reshape(n, -1)}
-        for a in AGENTS:
-            out[a][:, self.layout.features(a)] += geo[a] - own[a]
-        return out
+        """The current observations with f (and the catcher's history of it) from the geometric source
+        in place of the env's own (`envs.privileged.privileged_observations`)."""
+        return privileged.privileged_observations(self)
 
     # ------------------------------------------------------------------ saving
 

@@ -63,3 +63,22 @@ class PrivilegedState:
             episode_step=env.episode_length.copy(),
             object_index=env.object_index.copy(),
         )
+
+
+def privileged_observations(env: HandoverEnv) -> dict[str, np.ndarray]:
+    """The current observations of a `HandoverEnv` with f (and the catcher's history of it) from the
+    geometric source, unrendered and exact, in place of the env's own source: what a teacher trained
+    on geometric features acts on while a student learns from the rendered ones. The same noise and
+    bias as the observations. Per agent, Shape: (num_envs, obs_dim)."""
+    obs = env.last_obs
+    if obs is None:
+        raise RuntimeError("HandoverEnv.privileged_observations() needs reset() first")
+    out = {a: o.copy() for a, o in obs.items()}
+    if env.geometric_history is None:
+        return out
+    n = env.num_envs
+    own = {"thrower": env.history[:, 0], "catcher": env.history.reshape(n, -1)}
+    geo = {"thrower": env.geometric_history[:, 0], "catcher": env.geometric_history.reshape(n, -1)}
+    for a in own:
+        out[a][:, env.layout.features(a)] += geo[a] - own[a]
+    return out

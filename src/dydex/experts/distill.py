@@ -84,9 +84,9 @@ class ExpertDistillConfig:
     thrower_history: int = 4
     """EnvConfig.thrower_history of the distillation env (and of the checkpoint's env): frames of
     q_throw in the thrower's observation (1: the paper's Eq. 2). Measured with the privileged
-    catcher (docs/results.md): 4 frames with `follow_through` 0.5 gave 83.8-85.6 % success against
-    79.2 % with 1 frame; with 1 frame, DART-style noise on the teacher collapsed the student (4.6 %),
-    with 4 it did not (75.9 %): the frames tell the wind-up from the swing."""
+    catcher (docs/results.md): 4 frames with `follow_through` 0.5 gave 78.7-85.6 % success against
+    72.0-79.2 % with 1 frame; with 1 frame, DART-style noise on the teacher collapsed the student
+    (4.6 %), with 4 it did not (75.9 %): the frames tell the wind-up from the swing."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
     init_std: float = 0.05
@@ -100,7 +100,7 @@ class ExpertDistillConfig:
     has let go (2 control steps after its release step): labels on the student's own states of the
     follow-through and the rest after it, while the throw itself stays the expert's. Measured: a
     student cloned on expert episodes only drifts into its own torso after the release (unintended
-    contact in 31 of 216 episodes); with 0.5, 10 of 216, and success 71 -> 79 % (docs/results.md)."""
+    contact in 31-67 of 216-432 episodes); with 0.5 and 4 frames of q, 4-12 (docs/results.md)."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
     student_only: tuple[str, ...] = ()

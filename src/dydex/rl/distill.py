@@ -59,7 +59,11 @@ class DistillConfig:
     minibatch_size: int = 512
     """Samples per gradient step."""
     lr: float = 3e-4
-    """Adam learning rate of the student actors."""
+    """Adam learning rate of the student actors at the start of each round."""
+    lr_final: float = 3e-5
+    """Learning rate at the end of each round (cosine decay, `round_schedule`): measured, with a
+    constant rate the student's success swung by tens of points from one round to the next, so
+    that which round the run ended on decided the result (docs/results.md)."""
     seed: int = 0
     """Seed of the env, the teacher/student choice and the minibatches."""
     randomization: bool = True
@@ -77,8 +81,11 @@ class DistillConfig:
                 raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError(f"DistillConfig.beta_decay must be in [0, 1], got {self.beta_decay}")
-        if self.lr <= 0:
-            raise ValueError(f"DistillConfig.lr must be > 0, got {self.lr}")
+        if not 0 < self.lr_final <= self.lr:
+            raise ValueError(
+                f"DistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr, got lr {self.lr}, "
+                f"lr_final {self.lr_final}"
+            )
         if self.time_budget_s < 0:
             raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
 
