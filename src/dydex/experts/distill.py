@@ -7,12 +7,12 @@ state); the student is a pair of actors of the training checkpoint's format (`rl
 the cpu profile's 256-256-128 ELU networks) that see only what the policies see: the thrower
 (q_throw, p_target, f, and by default its last 3 observed q: `thrower_history`), the catcher
 (q_catch, p_target, tau_f), paper Eq. 2-3, with the env's observation noise when randomisation is
-on. Round k (`rl.distill.DAgger`) starts every env on a
-fresh episode (seeded by the round), lets each env follow the experts with probability
-beta_k = beta_decay^k and the student otherwise, labels every visited student observation with
-the experts' clean action (the thrower's before its optional `action_noise`), and fits the
-student's mean by MSE, the learning rate falling from `lr` to `lr_final` along a cosine within
-every round (a constant rate swung the student's success by tens of points between rounds).
+on. Round k (`rl.distill.DAgger`) starts every env on a fresh episode (seeded by the round), lets
+each env follow the experts with probability beta_k = beta_decay^k and the student otherwise,
+labels every visited student observation with the experts' clean action (the thrower's before its
+optional `action_noise`), and fits the student's mean by MSE, the learning rate falling from `lr`
+to `lr_final` along a cosine within every round (a constant rate swung the student's success by
+tens of points between rounds).
 The thrower's expert throws in every episode (its beta is 1: DAgger on the student's own throws
 made the student worse, docs/results.md), but in a share of them (`follow_through`) its student
 takes over once the object is let go, so that the follow-through is learned on the student's own
@@ -173,6 +173,8 @@ class ExpertDistiller(DAgger):
         self.env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
         self.env.reset(seed=cfg.seed)
         self.pair = ExpertPair(self.env, cfg.seed, thrower=cfg.thrower, catcher=cfg.catcher)
+        self.takeover = np.zeros(cfg.num_envs, dtype=bool)
+        """Per env, whether the thrower's student takes over after this episode's release."""
         algo = MAPPOConfig(hidden=cfg.hidden, init_std=cfg.init_std, lambda_reg=0.0)
         state_dim = self.env.state_space.shape[0]
         self.student = {
@@ -212,10 +214,7 @@ class ExpertDistiller(DAgger):
     def teacher_acts(self, agent: str, mask: np.ndarray) -> np.ndarray:
         if agent != "thrower" or self.cfg.follow_through == 0:
             return mask
-        fresh = self.env.episode_length == 0
-        if not hasattr(self, "takeover"):
-            self.takeover = np.zeros(self.env.num_envs, dtype=bool)
-            fresh[:] = True
+        fresh = self.env.episode_length == 0  # every env at a round's start (`start_round`)
         self.takeover[fresh] = self.rng.random(int(fresh.sum())) < self.cfg.follow_through
         s = self.pair.thrower.scripted
         return mask & ~(self.takeover & (s.step_index >= s.release_step + 2))[:, None]
