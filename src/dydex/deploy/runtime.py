@@ -90,6 +90,12 @@ class Runtime:
         self.filter = {a: float(m.agent(a)["filter"]) for a in self.agents}
         self.n_arm = {a: len(m.agent(a)["arm_joints"]) for a in self.agents}
         self.n_joints = {a: m.num_joints(a) for a in self.agents}
+        self.q_frame_count = {}
+        """Per agent whose observation has "q_prev" (`EnvConfig.thrower_history`): its frames."""
+        for a in self.agents:
+            if "q_prev" in m.agent(a)["obs"]:
+                start, stop = m.agent(a)["obs"]["q_prev"]
+                self.q_frame_count[a] = (stop - start) // self.n_joints[a]
         self.robot = KinematicRobot(m, detect=self.safety.clearance + 0.05)
         self.totals = dict.fromkeys(S.RULES, 0)
         """Per rule, the steps it acted on since construction."""
@@ -212,9 +218,13 @@ class Runtime:
         hold = bad or stale or dog
         if not S.nonfinite_input(*q.values()):
             self.last_q = q
+        if self.last_q is not None:  # an episode's first reading fills every frame (as the env does)
+            for a, count in self.q_frame_count.items():
+                if a not in self.q_frames:
+                    self.q_frames[a] = np.repeat(self.last_q[a][None], count, 0)
         velocity, hand = self._hold() if hold else self._policy(q, p_target)
-        if self.last_q is not None:
-            self._push_q(self.last_q)
+        for a, frames in self.q_frames.items():
+            self.q_frames[a] = np.concatenate([self.last_q[a][None], frames[:-1]])
         velocity, hand = self._apply_rules(velocity, hand, acted)
         for a in self.agents:
             self.last_velocity[a], self.last_hand[a] = velocity[a], hand[a]
@@ -230,17 +240,6 @@ class Runtime:
             a: self.last_hand[a].copy() for a in self.agents
         }
 
-    def _push_q(self, q: dict[str, np.ndarray]) -> None:
-        """Append this step's joint reading to the agents' "q_prev" frames (the env's order)."""
-        for a in self.agents:
-            if "q_prev" not in self.manifest.agent(a)["obs"]:
-                continue
-            start, stop = self.manifest.agent(a)["obs"]["q_prev"]
-            frames = self.q_frames.get(a)
-            if frames is None:
-                frames = np.repeat(q[a][None], (stop - start) // self.n_joints[a], 0)
-            self.q_frames[a] = np.concatenate([q[a][None], frames[:-1]])
-
     def _policy(self, q: dict[str, np.ndarray], p_target: np.ndarray):
         """The policy's commands (physical units) before the safety rules."""
         m = self.manifest
@@ -254,12 +253,8 @@ class Runtime:
                 "f": self.history[0],
                 "tau_f": self.history.reshape(-1),
             }
-            if "q_prev" in parts:  # the first step of an episode: every frame is this reading
-                start, stop = parts["q_prev"]
-                frames = self.q_frames.get(a)
-                if frames is None:
-                    frames = np.repeat(q[a][None], (stop - start) // self.n_joints[a], 0)
-                values["q_prev"] = frames.reshape(-1)
+            if a in self.q_frames:
+                values["q_prev"] = self.q_frames[a].reshape(-1)
             for name, (start, stop) in parts.items():
                 if name in values:
                     o[start:stop] = values[name]

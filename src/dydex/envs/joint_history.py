@@ -30,7 +30,7 @@ class JointHistory:
         ids = slice(None) if env_ids is None else env_ids
         q = self.obs.read(obs["thrower"], "q")
         self.frames[ids] = q[ids, None, :]
-        obs["thrower"][ids, self.obs["q_prev"]] = self.frames[ids].reshape(self.frames[ids].shape[0], -1)
+        obs["thrower"][ids, self.obs["q_prev"]] = np.tile(q[ids], self.frames.shape[1])
 
     def fill(self, obs: dict[str, np.ndarray], info: dict) -> None:
         """After a step: write the history into `obs` (and into the finished envs' final observation
