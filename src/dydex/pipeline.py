@@ -136,6 +136,7 @@ def mappo_config(cfg: PipelineConfig, out: Path):
         feature_source=prior_env["feature_source"],
         action_filter=tuple(prior_env["action_filter"]),
         thrower_history=int(prior_env.get("thrower_history", 1)),
+        catcher_history=int(prior_env.get("catcher_history", 1)),
     )
     return dataclasses.replace(
         base,

@@ -226,3 +226,24 @@ def test_follow_through_hands_the_thrower_to_its_student_only_after_the_release(
     assert none.teacher_acts("thrower", np.ones((2, 1), dtype=bool)).all()
     with pytest.raises(ValueError, match=r"follow_through must be in \[0, 1\]"):
         _expert_cfg(tmp_path, 1, follow_through=1.5)
+
+
+def test_feature_input_noise_is_on_the_features_alone_and_reaches_the_fit(tmp_path):
+    d = ExpertDistiller(_expert_cfg(tmp_path / "noisy", 1, feature_input_noise=0.05))
+    for a in AGENTS:
+        std = d.input_noise(a).numpy()
+        part = d.env.layout.features(a)
+        np.testing.assert_array_equal(std[part], np.full(part.stop - part.start, 0.05, np.float32))
+        assert std.sum() == pytest.approx(0.05 * (part.stop - part.start))
+    assert ExpertDistiller(_expert_cfg(tmp_path / "probe", 1)).input_noise("thrower") is None
+    plain, noisy = tmp_path / "plain", tmp_path / "noisy2"
+    distill_experts(_expert_cfg(plain, 1))
+    distill_experts(_expert_cfg(noisy, 1, feature_input_noise=0.05))
+    a, b = (torch.load(p / "checkpoint.pt", weights_only=False) for p in (plain, noisy))
+    np.testing.assert_array_equal(
+        np.load(plain / "dataset.npz")["thrower_obs"], np.load(noisy / "dataset.npz")["thrower_obs"]
+    )
+    w = "actor.net.0.weight"
+    assert not torch.equal(a["agents"]["thrower"][w], b["agents"]["thrower"][w])
+    with pytest.raises(ValueError, match="ExpertDistillConfig.feature_input_noise must be >= 0"):
+        _expert_cfg(tmp_path, 1, feature_input_noise=-0.1)

@@ -63,6 +63,10 @@ class RandomizationConfig:
     """Additive offset."""
     obs_noise_std: float = 0.02
     """Per-step additive observation noise, N(0, std)."""
+    feature_noise: str = "step"
+    """How the noise meets the history of f (`envs.observation_noise`): "step", a fresh draw on every
+    frame of tau_f at every step (the table read literally); "frame", one draw per frame, kept while
+    the frame ages in the history (as a real feature extractor's error)."""
     obs_bias_std: float = 0.001
     """Per-episode additive observation bias, N(0, std)."""
     action_noise_std: float = 0.002
@@ -92,6 +96,10 @@ class RandomizationConfig:
         if not 0.0 <= self.restitution_base < 1.0:
             raise ValueError(
                 f"RandomizationConfig.restitution_base must be in [0, 1), got {self.restitution_base}"
+            )
+        if self.feature_noise not in ("step", "frame"):
+            raise ValueError(
+                f"RandomizationConfig.feature_noise must be 'step' or 'frame', got {self.feature_noise!r}"
             )
         if not 0.0 <= self.background_prob <= 1.0:
             raise ValueError(
@@ -131,6 +139,9 @@ class EnvConfig:
     appends q_{t-1} ... q_{t-h+1} as observed then (same noise and bias), from which a memoryless
     actor can tell how fast its arm answers its velocity commands (the joint-damping randomisation
     scales the servos' gain). At reset every frame is the first observation."""
+    catcher_history: int = 1
+    """Frames of q_catch in the catcher's observation, as `thrower_history` for the thrower: 1 is the
+    paper's Eq. 3; h > 1 appends q_{t-1} ... q_{t-h+1} as observed then."""
     target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
     """Lower corner of the box p_target is sampled from (world, metres), in front of the catcher's palm."""
     target_high: tuple[float, float, float] = (0.48, 0.22, 1.30)
@@ -185,8 +196,9 @@ class EnvConfig:
             raise ValueError("EnvConfig.sim_backend must name a backend, got ''")
         if self.history < 1:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
-        if not 1 <= self.thrower_history <= 16:
-            raise ValueError(f"EnvConfig.thrower_history must be in [1, 16], got {self.thrower_history}")
+        for name in ("thrower_history", "catcher_history"):
+            if not 1 <= getattr(self, name) <= 16:
+                raise ValueError(f"EnvConfig.{name} must be in [1, 16], got {getattr(self, name)}")
         for lo, hi in zip(self.target_low, self.target_high, strict=True):
             if lo > hi:
                 raise ValueError(

@@ -34,8 +34,9 @@ from dydex.envs.config import EnvConfig
 from dydex.envs.features import FEATURE_DIM, GeometricFeatures, make_feature_source
 from dydex.envs.grasp import palm_grasp_pose, place_in_palm
 from dydex.envs.groups import RANDOMIZED_FIELDS, AgentIndices, ObjectGroups, ObjectIndices
-from dydex.envs.joint_history import JointHistory
+from dydex.envs.joint_history import JointHistories
 from dydex.envs.layout import AGENTS, layout_for
+from dydex.envs.observation_noise import ObservationNoise
 from dydex.envs.rewards import reward_terms
 from dydex.envs.terminations import success_mask
 
@@ -115,6 +116,7 @@ class HandoverEnv(BatchedMARLEnv):
             None if self.feature_source is self.geometric_features else self.history.copy()
         )
         self.obs_bias = {a: np.zeros((n, lay.obs[a].dim)) for a in AGENTS}
+        self.obs_noise = ObservationNoise(cfg.randomization, lay, self.history)
         self.action_bias = {a: np.zeros((n, lay.action[a].dim)) for a in AGENTS}
         self.background_noise = np.zeros(n, dtype=bool)
         self.catch_start = np.zeros(n, dtype=bool)
@@ -127,19 +129,17 @@ class HandoverEnv(BatchedMARLEnv):
         """Per group, the object's pose in the catcher's palm frame when held: (offset (3,),
         rotation (3, 3)), the thrower's grasp keyframe mirrored."""
         self.unstable_count = 0
-        self.joint_history = JointHistory(lay, n) if lay.thrower_history > 1 else None
-        """The thrower's past observed q (`EnvConfig.thrower_history` > 1), else None."""
+        self.joint_history = JointHistories(lay, n)
+        """The agents' past observed q (`EnvConfig.thrower_history`, `catcher_history`)."""
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         obs = super().reset(seed)
-        if self.joint_history is not None:
-            self.joint_history.reset(obs)
+        self.joint_history.reset(obs)
         return obs
 
     def step(self, actions: dict[str, np.ndarray]):
         out = super().step(actions)
-        if self.joint_history is not None:
-            self.joint_history.fill(out[0], out[4])
+        self.joint_history.fill(out[0], out[4])
         return out
 
     # ------------------------------------------------------------------ reading the physics
@@ -213,6 +213,7 @@ class HandoverEnv(BatchedMARLEnv):
         f_geo = self.geometric_features(self)
         features = f_geo if self.feature_source is self.geometric_features else self.feature_source(self)
         self.history = np.concatenate([features[:, None], self.history[:, :-1]], axis=1)
+        self.obs_noise.push(self.rng)
         if self.geometric_history is not None:
             self.geometric_history = np.concatenate([f_geo[:, None], self.geometric_history[:, :-1]], axis=1)
 
@@ -277,7 +278,7 @@ class HandoverEnv(BatchedMARLEnv):
         obs = {
             "thrower": self.layout.obs["thrower"].join(
                 {"q": self.joint_pos("thrower"), "p_target": self.target, "f": self.history[:, 0]}
-                | ({} if self.joint_history is None else {"q_prev": self.joint_history.blank})
+                | self.joint_history.parts("thrower")
             ),
             "catcher": self.layout.obs["catcher"].join(
                 {
@@ -285,14 +286,10 @@ class HandoverEnv(BatchedMARLEnv):
                     "p_target": self.target,
                     "tau_f": self.history.reshape(n, -1),
                 }
+                | self.joint_history.parts("catcher")
             ),
         }
-        noise = self.cfg.randomization
-        for a in AGENTS:
-            obs[a] = obs[a] + self.obs_bias[a]
-            if noise.enabled and noise.obs_noise_std > 0:
-                obs[a] = obs[a] + self.rng.normal(0.0, noise.obs_noise_std, obs[a].shape)
-        return obs
+        return self.obs_noise.apply(obs, self.obs_bias, self.rng)
 
     def _reset_idx(self, env_ids: np.ndarray) -> None:
         """Reset the given envs: grasp keyframe, joint noise, new target, randomisation, fresh history."""
@@ -340,6 +337,7 @@ class HandoverEnv(BatchedMARLEnv):
             self.arm_command[a][env_ids] = 0.0
         self.hit[env_ids] = False
         self.history[env_ids] = self.feature_source(self, env_ids)[:, None, :]
+        self.obs_noise.reset(rng, env_ids)
         if self.geometric_history is not None:
             self.geometric_history[env_ids] = self.geometric_features(self, env_ids)[:, None, :]
 
@@ -419,8 +417,9 @@ class HandoverEnv(BatchedMARLEnv):
         }
         if self.geometric_history is not None:
             out["arrays"]["geometric_history"] = self.geometric_history.copy()
-        if self.joint_history is not None:
-            out["joint_history"] = self.joint_history.frames.copy()
+        if self.joint_history.agents:
+            out["joint_history"] = self.joint_history.state_dict()
+        out["feature_noise"] = self.obs_noise.frames.copy()
         return out | {
             "groups": self.groups.state_dict(),
             "obs_bias": {a: v.copy() for a, v in self.obs_bias.items()},
@@ -439,8 +438,10 @@ class HandoverEnv(BatchedMARLEnv):
             if "arm_command" in state:
                 self.arm_command[a][...] = state["arm_command"][a]
         self.unstable_count = state["unstable_count"]
-        if self.joint_history is not None:
-            self.joint_history.frames[...] = state["joint_history"]
+        if self.joint_history.agents:
+            self.joint_history.load_state_dict(state["joint_history"])
+        if "feature_noise" in state:
+            self.obs_noise.frames[...] = state["feature_noise"]
 
     def close(self) -> None:
         close = getattr(self.feature_source, "close", None)

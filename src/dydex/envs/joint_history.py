@@ -1,9 +1,9 @@
-"""The thrower's past joint angles in its observation (`EnvConfig.thrower_history`).
+"""The agents' past joint angles in their observations (`EnvConfig.thrower_history`, `catcher_history`).
 
-With `thrower_history = h > 1` the thrower's observation ends in "q_prev" = q_{t-1} ... q_{t-h+1}:
+With `<agent>_history = h > 1` the agent's observation ends in "q_prev" = q_{t-1} ... q_{t-h+1}:
 the joint angles it observed on the previous steps, newest first, with the noise and bias they were
 observed with (a sensor log, not a fresh draw). At a reset every frame is the episode's first
-observation. The env builds the observation as for h = 1 and `JointHistory.fill` writes the part
+observation. The env builds the observation as for h = 1 and `JointHistories.fill` writes the part
 in afterwards, once per step, so the frames follow the observations the policy was given.
 """
 
@@ -11,26 +11,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from dydex.envs.layout import EnvLayout
+from dydex.envs.layout import AGENTS, EnvLayout
 
 
 class JointHistory:
-    """The thrower's observed q of the last h - 1 steps, per env. Shape of `frames`: (n, h - 1, nq)."""
+    """One agent's observed q of the last h - 1 steps, per env. Shape of `frames`: (n, h - 1, nq)."""
 
-    def __init__(self, layout: EnvLayout, num_envs: int) -> None:
-        self.obs = layout.obs["thrower"]
-        self.state = layout.state
+    def __init__(self, layout: EnvLayout, agent: str, num_envs: int) -> None:
+        self.agent = agent
+        self.obs = layout.obs[agent]
+        self.state_part = layout.state[f"{agent}.q_prev"]
         nq = self.obs.size("q")
-        self.frames = np.zeros((num_envs, layout.thrower_history - 1, nq))
+        self.frames = np.zeros((num_envs, layout.joint_frames(agent) - 1, nq))
         self.blank = np.zeros((num_envs, self.obs.size("q_prev")))
         """Stands in for q_prev while the env builds the observation (`fill` writes it)."""
 
     def reset(self, obs: dict[str, np.ndarray], env_ids: np.ndarray | None = None) -> None:
         """Start the history of `env_ids` (None: all) from their current observation, and write it in."""
         ids = slice(None) if env_ids is None else env_ids
-        q = self.obs.read(obs["thrower"], "q")
+        q = self.obs.read(obs[self.agent], "q")
         self.frames[ids] = q[ids, None, :]
-        obs["thrower"][ids, self.obs["q_prev"]] = np.tile(q[ids], self.frames.shape[1])
+        obs[self.agent][ids, self.obs["q_prev"]] = np.tile(q[ids], self.frames.shape[1])
 
     def fill(self, obs: dict[str, np.ndarray], info: dict) -> None:
         """After a step: write the history into `obs` (and into the finished envs' final observation
@@ -39,10 +40,38 @@ class JointHistory:
         prev = self.frames.reshape(n, -1)
         if "final_obs" in info:
             done = np.flatnonzero(info["done"])
-            info["final_obs"]["thrower"][done, self.obs["q_prev"]] = prev[done]
-            info["final_state"][done, self.state["thrower.q_prev"]] = prev[done]
-        obs["thrower"][:, self.obs["q_prev"]] = prev
-        q = self.obs.read(obs["thrower"], "q")
+            info["final_obs"][self.agent][done, self.obs["q_prev"]] = prev[done]
+            info["final_state"][done, self.state_part] = prev[done]
+        obs[self.agent][:, self.obs["q_prev"]] = prev
+        q = self.obs.read(obs[self.agent], "q")
         self.frames = np.concatenate([q[:, None, :], self.frames[:, :-1]], axis=1)
         if "final_obs" in info:
             self.reset(obs, np.flatnonzero(info["done"]))
+
+
+class JointHistories:
+    """The `JointHistory` of every agent whose observation has frames of q (none: the paper's)."""
+
+    def __init__(self, layout: EnvLayout, num_envs: int) -> None:
+        self.agents = {a: JointHistory(layout, a, num_envs) for a in AGENTS if layout.joint_frames(a) > 1}
+
+    def parts(self, agent: str) -> dict[str, np.ndarray]:
+        """The placeholder "q_prev" part of `agent`'s observation ({} if it has none)."""
+        return {"q_prev": self.agents[agent].blank} if agent in self.agents else {}
+
+    def reset(self, obs: dict[str, np.ndarray]) -> None:
+        for h in self.agents.values():
+            h.reset(obs)
+
+    def fill(self, obs: dict[str, np.ndarray], info: dict) -> None:
+        for h in self.agents.values():
+            h.fill(obs, info)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {a: h.frames.copy() for a, h in self.agents.items()}
+
+    def load_state_dict(self, state: dict[str, np.ndarray] | np.ndarray) -> None:
+        """Restore a `state_dict` (a bare array: the thrower's, as envs with only its history wrote it)."""
+        state = {"thrower": state} if isinstance(state, np.ndarray) else state
+        for a, h in self.agents.items():
+            h.frames[...] = state[a]

@@ -133,6 +133,12 @@ class EnvLayout:
     """Frames of f in the catcher's observation."""
     thrower_history: int = 1
     """Frames of q_throw in the thrower's observation (1: the paper's, q_t only)."""
+    catcher_history: int = 1
+    """Frames of q_catch in the catcher's observation (1: the paper's, q_t only)."""
+
+    def joint_frames(self, agent: str) -> int:
+        """Frames of q in `agent`'s observation (1: q_t only; h > 1: its part "q_prev" holds h - 1)."""
+        return {"thrower": self.thrower_history, "catcher": self.catcher_history}[agent]
 
     def features(self, agent: str) -> slice:
         """The part of `agent`'s observation that holds f (the thrower) or its history (the catcher)."""
@@ -161,24 +167,28 @@ def make_layout(
     feature_dim: int = FEATURE_DIM,
     arm: Mapping[str, int] | int = 7,
     thrower_history: int = 1,
+    catcher_history: int = 1,
 ) -> EnvLayout:
     """The layouts for observed joint counts per agent (`RobotSpec`'s 7 arm + 6 actuated hand joints),
     the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
-    observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first). Ints
-    apply to both agents."""
+    observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
+    q_catch in the catcher's (`catcher_history`, the same). Ints apply to both agents."""
     q = joints if isinstance(joints, Mapping) else dict.fromkeys(AGENTS, int(joints))
     n_arm = arm if isinstance(arm, Mapping) else dict.fromkeys(AGENTS, int(arm))
     if history < 1:
         raise ValueError(f"make_layout: history must be >= 1, got {history}")
-    if thrower_history < 1:
-        raise ValueError(f"make_layout: thrower_history must be >= 1, got {thrower_history}")
-    thrower = [("q", q["thrower"]), ("p_target", 3), ("f", feature_dim)]
-    if thrower_history > 1:
-        thrower.append(("q_prev", q["thrower"] * (thrower_history - 1)))
-    obs = {
-        "thrower": Layout(thrower),
-        "catcher": Layout([("q", q["catcher"]), ("p_target", 3), ("tau_f", feature_dim * history)]),
+    frames = {"thrower": thrower_history, "catcher": catcher_history}
+    for a, h in frames.items():
+        if h < 1:
+            raise ValueError(f"make_layout: {a}_history must be >= 1, got {h}")
+    parts = {
+        "thrower": [("q", q["thrower"]), ("p_target", 3), ("f", feature_dim)],
+        "catcher": [("q", q["catcher"]), ("p_target", 3), ("tau_f", feature_dim * history)],
     }
+    for a, h in frames.items():
+        if h > 1:
+            parts[a].append(("q_prev", q[a] * (h - 1)))
+    obs = {a: Layout(p) for a, p in parts.items()}
     state = Layout(
         [
             ("thrower", obs["thrower"]),
@@ -199,21 +209,22 @@ def make_layout(
         joint_action=Layout([(a, action[a]) for a in AGENTS]),
         history=int(history),
         thrower_history=int(thrower_history),
+        catcher_history=int(catcher_history),
     )
 
 
 def layout_for(cfg: Any, robot: Any = None) -> EnvLayout:
     """The layouts of an env built from `cfg` (an EnvConfig) with `robot` (a RobotSpec; None: the
     joint counts of the default robot, 7 arm + 6 actuated hand joints per side)."""
-    frames = cfg.thrower_history
+    frames = {"thrower_history": cfg.thrower_history, "catcher_history": cfg.catcher_history}
     if robot is None:
-        return make_layout(history=cfg.history, thrower_history=frames)
+        return make_layout(history=cfg.history, **frames)
     sides = {a: robot.agent(a) for a in AGENTS}
     return make_layout(
         joints={a: len(s.joints) for a, s in sides.items()},
         history=cfg.history,
         arm={a: len(s.arm_joints) for a, s in sides.items()},
-        thrower_history=frames,
+        **frames,
     )
 
 

@@ -77,6 +77,8 @@ class ExpertDistillConfig:
     """Seed of the env, the experts' variability, the follower choice and the minibatches."""
     randomization: bool = True
     """Domain randomisation on while distilling (the observation noise included)."""
+    feature_noise: str = "step"
+    """RandomizationConfig.feature_noise of the distillation env (and of the checkpoint's env)."""
     action_filter: tuple[float, float] = (1.0, 0.5)
     """EnvConfig.action_filter of the distillation env (and of the checkpoint's env). The catcher's
     0.5 smooths the observation noise out of its student's arm commands: measured with the scripted
@@ -87,6 +89,9 @@ class ExpertDistillConfig:
     catcher (docs/results.md): 4 frames with `follow_through` 0.5 gave 78.7-85.6 % success against
     72.0-79.2 % with 1 frame; with 1 frame, DART-style noise on the teacher collapsed the student
     (4.6 %), with 4 it did not (75.9 %): the frames tell the wind-up from the swing."""
+    catcher_history: int = 1
+    """EnvConfig.catcher_history of the distillation env (and of the checkpoint's env): frames of
+    q_catch in the catcher's observation (1: the paper's Eq. 3)."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
     init_std: float = 0.05
@@ -101,6 +106,10 @@ class ExpertDistillConfig:
     follow-through and the rest after it, while the throw itself stays the expert's. Measured: a
     student cloned on expert episodes only drifts into its own torso after the release (unintended
     contact in 31-67 of 216-432 episodes); with 0.5 and 4 frames of q, 4-12 (docs/results.md)."""
+    feature_input_noise: float = 0.0
+    """Std of extra Gaussian noise on the students' f (thrower) and tau_f (catcher) inputs while
+    fitting, drawn afresh for every minibatch (the labels stay clean; 0: none): teaches a student that
+    f is as unreliable as it is."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
     student_only: tuple[str, ...] = ()
@@ -147,6 +156,10 @@ class ExpertDistillConfig:
             raise ValueError(
                 f"ExpertDistillConfig.follow_through must be in [0, 1], got {self.follow_through}"
             )
+        if self.feature_input_noise < 0:
+            raise ValueError(
+                f"ExpertDistillConfig.feature_input_noise must be >= 0, got {self.feature_input_noise}"
+            )
         if not self.init_std > 0:
             raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
 
@@ -158,7 +171,8 @@ class ExpertDistillConfig:
             feature_source=self.feature_source,
             action_filter=self.action_filter,
             thrower_history=self.thrower_history,
-            randomization=RandomizationConfig(enabled=self.randomization),
+            catcher_history=self.catcher_history,
+            randomization=RandomizationConfig(enabled=self.randomization, feature_noise=self.feature_noise),
         )
 
 
@@ -218,6 +232,13 @@ class ExpertDistiller(DAgger):
         self.takeover[fresh] = self.rng.random(int(fresh.sum())) < self.cfg.follow_through
         s = self.pair.thrower.scripted
         return mask & ~(self.takeover & (s.step_index >= s.release_step + 2))[:, None]
+
+    def input_noise(self, agent: str) -> torch.Tensor | None:
+        if self.cfg.feature_input_noise == 0:
+            return None
+        std = torch.zeros(self.env.observation_spaces[agent].shape[0], dtype=torch.float32)
+        std[self.env.layout.features(agent)] = self.cfg.feature_input_noise
+        return std
 
     def labels(self) -> dict[str, np.ndarray]:
         state = PrivilegedState.from_env(self.env)

@@ -132,6 +132,11 @@ class DAgger:
         """What the teacher executes where it acts (default: its labels)."""
         return labels
 
+    def input_noise(self, agent: str) -> torch.Tensor | None:
+        """Per observation entry, the std of Gaussian noise added to `agent`'s student inputs in every
+        minibatch (fresh draws; the labels stay clean), or None (default: none)."""
+        return None
+
     def start_round(self) -> None:
         """Called before each round's rollout (a subclass may start fresh episodes)."""
 
@@ -211,11 +216,15 @@ class DAgger:
                 steps_in_round = self.cfg.epochs * -(-len(obs) // mb)
                 schedule = round_schedule(optimizer, self.cfg.lr, lr_final, steps_in_round)
             total, steps = 0.0, 0
+            noise = self.input_noise(a)
             for _ in range(self.cfg.epochs):
                 order = torch.randperm(len(obs), generator=self.generator)
                 for start in range(0, len(obs), mb):
                     idx = order[start : start + mb]
-                    loss = torch.mean((actor(obs[idx]) - label[idx]) ** 2)
+                    x = obs[idx]
+                    if noise is not None:
+                        x = x + torch.randn(x.shape, generator=self.generator) * noise
+                    loss = torch.mean((actor(x) - label[idx]) ** 2)
                     optimizer.zero_grad()
                     loss.backward()
                     optimizer.step()
