@@ -137,6 +137,8 @@ def mappo_config(cfg: PipelineConfig, out: Path):
         action_filter=tuple(prior_env["action_filter"]),
         thrower_history=int(prior_env.get("thrower_history", 1)),
         catcher_history=int(prior_env.get("catcher_history", 1)),
+        averaged=tuple(prior_env.get("averaged", ())),
+        average_weight=float(prior_env.get("average_weight", 0.1)),
     )
     return dataclasses.replace(
         base,

@@ -129,20 +129,27 @@ def test_the_default_run_config_is_read_not_assumed(exports):
     assert dataclasses.asdict(rt.safety) == dataclasses.asdict(SafetyConfig())
 
 
-def test_a_thrower_with_joint_history_gets_the_envs_frames(tmp_path):
-    # A tiny student whose thrower sees q_t, q_{t-1}, q_{t-2} (EnvConfig.thrower_history 3).
+@pytest.mark.parametrize(
+    "memory",
+    [
+        dict(thrower_history=3),  # the thrower sees q_t, q_{t-1}, q_{t-2}
+        dict(averaged=("thrower.q", "thrower.f", "catcher.p_target", "catcher.tau_f")),  # running averages
+    ],
+)
+def test_an_observation_with_memory_gets_the_envs_values(tmp_path, memory):
+    # A tiny student whose observations keep something of earlier steps (EnvConfig.thrower_history,
+    # EnvConfig.averaged): the runtime keeps the same from the readings it is given.
     from dydex.demos.scripted import ScriptedThrowerConfig
     from dydex.deploy.export import ExportConfig, export
     from dydex.experts.distill import ExpertDistillConfig, distill_experts
 
     cfg = ExpertDistillConfig(
         out=tmp_path / "run", objects="cube", num_envs=1, rounds=1, steps_per_round=4, epochs=1,
-        minibatch_size=4, thrower_history=3, thrower=ScriptedThrowerConfig(rehearsals=1),
+        minibatch_size=4, thrower=ScriptedThrowerConfig(rehearsals=1), **{"thrower_history": 1, **memory},
     )  # fmt: skip
     run = distill_experts(cfg)
     export(ExportConfig(checkpoint=run, out=tmp_path / "export"))
     env = HandoverEnv(run_env_config(run, randomization=False, num_envs=1, objects="cube"), seed=4)
-    assert env.layout.obs["thrower"].size("q_prev") == 26
     pair = PolicyPair(run, env)
     rt = Runtime(tmp_path / "export", SafetyConfig(enforce=False))
     obs = env.reset(seed=4)
@@ -160,6 +167,13 @@ def test_a_thrower_with_joint_history_gets_the_envs_frames(tmp_path):
         idx = env.indices["thrower"]
         ctrl = env.gather("ctrl")[0, idx.actuators[idx.arm]]
         np.testing.assert_allclose(cmd.arm_velocity["thrower"], ctrl, atol=1e-4)
-    # The runtime's frames are the readings it was given, newest first.
+    # The runtime's frames are the readings it was given, newest first; its averages are the env's.
     q = env.layout.obs["thrower"]
-    np.testing.assert_allclose(rt.q_frames["thrower"].reshape(-1), q.read(obs["thrower"][0], "q_prev"))
+    if "thrower_history" in memory:
+        assert q.size("q_prev") == 26
+        np.testing.assert_allclose(rt.q_frames["thrower"].reshape(-1), q.read(obs["thrower"][0], "q_prev"))
+    else:
+        assert set(rt.averages["catcher"]) == {"p_target", "tau_f"}
+        # The runtime folded in the readings up to the last step; the env has this step's too.
+        m = 0.1 * q.read(obs["thrower"][0], "f") + 0.9 * rt.averages["thrower"]["f"]
+        np.testing.assert_allclose(m, q.read(obs["thrower"][0], "f_avg"), atol=1e-9)

@@ -143,6 +143,7 @@ def _agent_entry(env: Any, model: Any, agent: str) -> dict[str, Any]:
         "hand_range": np.stack([idx.ctrl_lo[idx.hand], idx.ctrl_hi[idx.hand]], axis=1).tolist(),
         "filter": float(env.cfg.action_filter[AGENTS.index(agent)]),
         "hold_hand": key_ctrl.tolist(),
+        "average_weight": float(env.cfg.average_weight),
     }
 
 

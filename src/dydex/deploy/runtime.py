@@ -25,7 +25,9 @@ import numpy as np
 from dydex.deploy import safety as S
 from dydex.deploy.manifest import Manifest, read_manifest
 
-OBS_PARTS = ("q", "p_target", "f", "tau_f", "q_prev")
+OBS_PARTS = ("q", "p_target", "f", "tau_f", "q_prev") + tuple(
+    f"{p}_avg" for p in ("q", "p_target", "f", "tau_f")
+)
 """Observation parts the runtime knows how to fill (`envs.layout`)."""
 
 
@@ -125,6 +127,9 @@ class Runtime:
         self.last_velocity = {a: np.zeros(self.n_arm[a]) for a in self.agents}
         self.last_hand = {a: m.array(a, "hold_hand") for a in self.agents}
         self.last_q: dict[str, np.ndarray] | None = None
+        self.averages: dict[str, dict[str, np.ndarray]] = {a: {} for a in self.agents}
+        """Per agent, the running averages of its "<part>_avg" parts (`EnvConfig.averaged`), folded in
+        on every step the policy acts (a held step's readings are left out)."""
         self.q_frames: dict[str, np.ndarray] = {}
         """Per agent whose observation has "q_prev" (`EnvConfig.thrower_history`): the joint readings
         of the previous steps, newest first. Shape: (frames, num_joints)."""
@@ -255,6 +260,12 @@ class Runtime:
             }
             if a in self.q_frames:
                 values["q_prev"] = self.q_frames[a].reshape(-1)
+            w = float(m.agent(a).get("average_weight", 0.1))
+            for name in parts:
+                if name.endswith("_avg"):
+                    base, prev = name[: -len("_avg")], self.averages[a].get(name[: -len("_avg")])
+                    value = values[base] if prev is None else w * values[base] + (1.0 - w) * prev
+                    self.averages[a][base] = values[name] = value
             for name, (start, stop) in parts.items():
                 if name in values:
                     o[start:stop] = values[name]

@@ -63,6 +63,10 @@ class RandomizationConfig:
     """Additive offset."""
     obs_noise_std: float = 0.02
     """Per-step additive observation noise, N(0, std)."""
+    obs_noise_parts: tuple[str, ...] = ()
+    """Observation parts ("agent.part", e.g. "catcher.tau_f") that get the per-step noise; empty:
+    every part (the table). The frames "q_prev" are the observed q of earlier steps, noisy when
+    "agent.q" is. For measuring which part's noise costs what (`dydex experts mix`)."""
     feature_noise: str = "step"
     """How the noise meets the history of f (`envs.observation_noise`): "step", a fresh draw on every
     frame of tau_f at every step (the table read literally); "frame", one draw per frame, kept while
@@ -142,6 +146,12 @@ class EnvConfig:
     catcher_history: int = 1
     """Frames of q_catch in the catcher's observation, as `thrower_history` for the thrower: 1 is the
     paper's Eq. 3; h > 1 appends q_{t-1} ... q_{t-h+1} as observed then."""
+    averaged: tuple[str, ...] = ()
+    """Observation parts ("agent.part", e.g. "thrower.p_target", "catcher.tau_f") whose running
+    average over the episode's observed values is appended to that agent's observation as
+    "<part>_avg" (`envs.averages`); empty: none (the paper's Eq. 2-3)."""
+    average_weight: float = 0.1
+    """w of the running averages, m_t = w o_t + (1 - w) m_{t-1}: in (0, 1]."""
     target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
     """Lower corner of the box p_target is sampled from (world, metres), in front of the catcher's palm."""
     target_high: tuple[float, float, float] = (0.48, 0.22, 1.30)
@@ -196,6 +206,8 @@ class EnvConfig:
             raise ValueError("EnvConfig.sim_backend must name a backend, got ''")
         if self.history < 1:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
+        if not 0.0 < self.average_weight <= 1.0:
+            raise ValueError(f"EnvConfig.average_weight must be in (0, 1], got {self.average_weight}")
         for name in ("thrower_history", "catcher_history"):
             if not 1 <= getattr(self, name) <= 16:
                 raise ValueError(f"EnvConfig.{name} must be in [1, 16], got {getattr(self, name)}")

@@ -129,8 +129,8 @@ class HandoverEnv(BatchedMARLEnv):
         """Per group, the object's pose in the catcher's palm frame when held: (offset (3,),
         rotation (3, 3)), the thrower's grasp keyframe mirrored."""
         self.unstable_count = 0
-        self.joint_history = JointHistories(lay, n)
-        """The agents' past observed q (`EnvConfig.thrower_history`, `catcher_history`)."""
+        self.joint_history = JointHistories(lay, n, cfg.average_weight)
+        """What the observations keep of earlier steps: frames of q, running averages."""
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         obs = super().reset(seed)
@@ -417,7 +417,7 @@ class HandoverEnv(BatchedMARLEnv):
         }
         if self.geometric_history is not None:
             out["arrays"]["geometric_history"] = self.geometric_history.copy()
-        if self.joint_history.agents:
+        if self.joint_history.any:
             out["joint_history"] = self.joint_history.state_dict()
         out["feature_noise"] = self.obs_noise.frames.copy()
         return out | {
@@ -438,7 +438,7 @@ class HandoverEnv(BatchedMARLEnv):
             if "arm_command" in state:
                 self.arm_command[a][...] = state["arm_command"][a]
         self.unstable_count = state["unstable_count"]
-        if self.joint_history.agents:
+        if self.joint_history.any:
             self.joint_history.load_state_dict(state["joint_history"])
         if "feature_noise" in state:
             self.obs_noise.frames[...] = state["feature_noise"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dydex.envs.averages import ObservationAverages
 from dydex.envs.layout import AGENTS, EnvLayout
 
 
@@ -50,28 +51,37 @@ class JointHistory:
 
 
 class JointHistories:
-    """The `JointHistory` of every agent whose observation has frames of q (none: the paper's)."""
+    """What the agents' observations keep of earlier steps: the `JointHistory` of every agent whose
+    observation has frames of q, and the running averages (`envs.averages`). None: the paper's."""
 
-    def __init__(self, layout: EnvLayout, num_envs: int) -> None:
+    def __init__(self, layout: EnvLayout, num_envs: int, average_weight: float = 0.1) -> None:
         self.agents = {a: JointHistory(layout, a, num_envs) for a in AGENTS if layout.joint_frames(a) > 1}
+        self.averages = ObservationAverages(layout, average_weight, num_envs)
+        self.any = bool(self.agents or self.averages.entries)
+        """Whether any observation keeps anything (else the env's state has no entry for it)."""
 
     def parts(self, agent: str) -> dict[str, np.ndarray]:
-        """The placeholder "q_prev" part of `agent`'s observation ({} if it has none)."""
-        return {"q_prev": self.agents[agent].blank} if agent in self.agents else {}
+        """The placeholder parts ("q_prev", "<part>_avg") of `agent`'s observation ({} if none)."""
+        frames = {"q_prev": self.agents[agent].blank} if agent in self.agents else {}
+        return frames | self.averages.parts(agent)
 
     def reset(self, obs: dict[str, np.ndarray]) -> None:
         for h in self.agents.values():
             h.reset(obs)
+        self.averages.reset(obs)
 
     def fill(self, obs: dict[str, np.ndarray], info: dict) -> None:
         for h in self.agents.values():
             h.fill(obs, info)
+        self.averages.fill(obs, info)
 
-    def state_dict(self) -> dict[str, np.ndarray]:
-        return {a: h.frames.copy() for a, h in self.agents.items()}
+    def state_dict(self) -> dict:
+        return {a: h.frames.copy() for a, h in self.agents.items()} | {"averages": self.averages.state_dict()}
 
-    def load_state_dict(self, state: dict[str, np.ndarray] | np.ndarray) -> None:
+    def load_state_dict(self, state: dict | np.ndarray) -> None:
         """Restore a `state_dict` (a bare array: the thrower's, as envs with only its history wrote it)."""
         state = {"thrower": state} if isinstance(state, np.ndarray) else state
         for a, h in self.agents.items():
             h.frames[...] = state[a]
+        if self.averages.entries:
+            self.averages.load_state_dict(state["averages"])

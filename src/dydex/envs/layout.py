@@ -22,7 +22,7 @@ default config (history 6, the 13-joint sides of the default robot) the layouts 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -135,6 +135,8 @@ class EnvLayout:
     """Frames of q_throw in the thrower's observation (1: the paper's, q_t only)."""
     catcher_history: int = 1
     """Frames of q_catch in the catcher's observation (1: the paper's, q_t only)."""
+    averaged: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Per agent, the parts whose running average ends its observation as "<part>_avg" (`envs.averages`)."""
 
     def joint_frames(self, agent: str) -> int:
         """Frames of q in `agent`'s observation (1: q_t only; h > 1: its part "q_prev" holds h - 1)."""
@@ -168,11 +170,13 @@ def make_layout(
     arm: Mapping[str, int] | int = 7,
     thrower_history: int = 1,
     catcher_history: int = 1,
+    averaged: Sequence[str] = (),
 ) -> EnvLayout:
     """The layouts for observed joint counts per agent (`RobotSpec`'s 7 arm + 6 actuated hand joints),
     the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
     observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
-    q_catch in the catcher's (`catcher_history`, the same). Ints apply to both agents."""
+    q_catch in the catcher's (`catcher_history`, the same), then the running averages of the
+    `averaged` parts ("agent.part": "<part>_avg", same size). Ints apply to both agents."""
     q = joints if isinstance(joints, Mapping) else dict.fromkeys(AGENTS, int(joints))
     n_arm = arm if isinstance(arm, Mapping) else dict.fromkeys(AGENTS, int(arm))
     if history < 1:
@@ -188,6 +192,18 @@ def make_layout(
     for a, h in frames.items():
         if h > 1:
             parts[a].append(("q_prev", q[a] * (h - 1)))
+    avg: dict[str, tuple[str, ...]] = {}
+    for name in averaged:
+        agent, _, part = name.partition(".")
+        sizes = dict(parts.get(agent, ()))
+        if part not in sizes or part == "q_prev" or part in avg.get(agent, ()):
+            raise ValueError(
+                f"make_layout: averaged part {name!r} must be one of "
+                f"{[f'{a}.{k}' for a in AGENTS for k, _ in parts[a] if k != 'q_prev']}, each once"
+            )
+        avg[agent] = avg.get(agent, ()) + (part,)
+    for a, names in avg.items():
+        parts[a] += [(f"{p}_avg", dict(parts[a])[p]) for p in names]
     obs = {a: Layout(p) for a, p in parts.items()}
     state = Layout(
         [
@@ -210,13 +226,18 @@ def make_layout(
         history=int(history),
         thrower_history=int(thrower_history),
         catcher_history=int(catcher_history),
+        averaged=avg,
     )
 
 
 def layout_for(cfg: Any, robot: Any = None) -> EnvLayout:
     """The layouts of an env built from `cfg` (an EnvConfig) with `robot` (a RobotSpec; None: the
     joint counts of the default robot, 7 arm + 6 actuated hand joints per side)."""
-    frames = {"thrower_history": cfg.thrower_history, "catcher_history": cfg.catcher_history}
+    frames = {
+        "thrower_history": cfg.thrower_history,
+        "catcher_history": cfg.catcher_history,
+        "averaged": tuple(getattr(cfg, "averaged", ())),
+    }
     if robot is None:
         return make_layout(history=cfg.history, **frames)
     sides = {a: robot.agent(a) for a in AGENTS}

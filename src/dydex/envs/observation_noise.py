@@ -29,6 +29,18 @@ class ObservationNoise:
         self.per_frame = cfg.feature_noise == "frame" and self.std > 0
         self.features = {a: layout.features(a) for a in AGENTS}
         self.frames = np.zeros_like(history)
+        self.mask: dict[str, np.ndarray] | None = None
+        """Per agent, 1 on the entries that get noise (`obs_noise_parts`; None: all)."""
+        if cfg.obs_noise_parts:
+            self.mask = {a: np.zeros(layout.obs[a].dim) for a in AGENTS}
+            for name in cfg.obs_noise_parts:
+                agent, _, part = name.partition(".")
+                if agent not in AGENTS or part not in layout.obs[agent]:
+                    raise ValueError(
+                        f"RandomizationConfig.obs_noise_parts: no observation part {name!r}; the parts "
+                        f"are {[f'{a}.{k}' for a in AGENTS for k in layout.obs[a].names]}"
+                    )
+                self.mask[agent][layout.obs[agent][part]] = 1.0
 
     def push(self, rng: np.random.Generator) -> None:
         """A new frame entered the history (`HandoverEnv.history` shifted by one): draw its noise."""
@@ -53,5 +65,5 @@ class ObservationNoise:
                 draw = rng.normal(0.0, self.std, obs[a].shape)
                 if self.per_frame:
                     draw[:, self.features[a]] = frame_noise[a]
-                obs[a] = obs[a] + draw
+                obs[a] = obs[a] + (draw if self.mask is None else draw * self.mask[a])
         return obs

@@ -78,7 +78,8 @@ class ExpertDistillConfig:
     randomization: bool = True
     """Domain randomisation on while distilling (the observation noise included)."""
     feature_noise: str = "step"
-    """RandomizationConfig.feature_noise of the distillation env (and of the checkpoint's env)."""
+    """RandomizationConfig.feature_noise of the distillation env (and of the checkpoint's env):
+    "step", the paper's table read literally (the default), or "frame" (docs/results.md)."""
     action_filter: tuple[float, float] = (1.0, 0.5)
     """EnvConfig.action_filter of the distillation env (and of the checkpoint's env). The catcher's
     0.5 smooths the observation noise out of its student's arm commands: measured with the scripted
@@ -91,7 +92,11 @@ class ExpertDistillConfig:
     (4.6 %), with 4 it did not (75.9 %): the frames tell the wind-up from the swing."""
     catcher_history: int = 1
     """EnvConfig.catcher_history of the distillation env (and of the checkpoint's env): frames of
-    q_catch in the catcher's observation (1: the paper's Eq. 3)."""
+    q_catch in the catcher's observation (1: the paper's Eq. 3). Measured with the scripted thrower
+    (docs/results.md): 4 frames did not help the catcher's student (78.2 % against 83.3 %)."""
+    averaged: tuple[str, ...] = ()
+    """EnvConfig.averaged of the distillation env (and of the checkpoint's env): observation parts
+    whose running average the students also see ("thrower.p_target", ...)."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
     init_std: float = 0.05
@@ -109,7 +114,8 @@ class ExpertDistillConfig:
     feature_input_noise: float = 0.0
     """Std of extra Gaussian noise on the students' f (thrower) and tau_f (catcher) inputs while
     fitting, drawn afresh for every minibatch (the labels stay clean; 0: none): teaches a student that
-    f is as unreliable as it is."""
+    f is as unreliable as it is. Measured for the thrower, 0.05: 84.3 / 78.0 % against 85.6 / 83.8 %
+    without (docs/results.md), so the default is 0."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
     student_only: tuple[str, ...] = ()
@@ -172,6 +178,7 @@ class ExpertDistillConfig:
             action_filter=self.action_filter,
             thrower_history=self.thrower_history,
             catcher_history=self.catcher_history,
+            averaged=self.averaged,
             randomization=RandomizationConfig(enabled=self.randomization, feature_noise=self.feature_noise),
         )
 

@@ -1,0 +1,149 @@
+"""`dydex experts mix`: a checkpoint's students and the privileged experts, agent by agent.
+
+    dydex experts mix --checkpoint checkpoints/mappo_cpu_geometric --thrower student --catcher expert
+
+Which agent loses the pair's handovers, and to what: each agent acts as its student (the
+checkpoint's actor, its mean action) or as its privileged expert (`ExpertPair`, which reads the
+true state); `expert_actions` hands one part of a student's action to its expert ("catcher.arm":
+the expert's arm with the student's hand); `off` fixes randomisation terms at their nominal values
+("obs_noise", or a `RandomizationConfig` switch such as "joint_damping"); `noise_parts` puts the
+observation noise on some parts only. The env is the checkpoint's (`eval.evaluate.run_env_config`).
+Writes `out` (JSON) if given; the command prints one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dydex.envs.config import RandomizationConfig
+from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.envs.privileged import PrivilegedState
+from dydex.eval.evaluate import PolicyPair, run_env_config
+from dydex.experts.pair import ExpertPair
+
+ROLES = ("student", "expert")
+_SWITCHES = tuple(f.name for f in dataclasses.fields(RandomizationConfig) if f.type in (bool, "bool"))
+
+
+@dataclass
+class MixConfig:
+    """Students and experts mixed per agent (module doc)."""
+
+    checkpoint: Path = Path("checkpoints/mappo_cpu_geometric")
+    """A training checkpoint (`checkpoint.pt` or its run directory) whose actors are the students."""
+    thrower: str = "student"
+    """"student" or "expert"."""
+    catcher: str = "student"
+    """"student" or "expert"."""
+    expert_actions: tuple[str, ...] = ()
+    """Parts of a student's action its expert gives instead ("agent.arm", "agent.hand")."""
+    episodes: int = 216
+    """Episodes (finished in order per env; rounded up to whole rounds of `num_envs`)."""
+    num_envs: int = 36
+    """Parallel envs (spread over the objects)."""
+    objects: str = "train"
+    """Objects of the env."""
+    seed: int = 11
+    """Seed of the env and the experts."""
+    randomization: bool = True
+    """Domain randomisation on."""
+    off: tuple[str, ...] = ()
+    """Randomisation terms fixed at nominal: "obs_noise" or a RandomizationConfig switch."""
+    noise_parts: tuple[str, ...] = ()
+    """RandomizationConfig.obs_noise_parts: the observation parts that get the noise (empty: all)."""
+    feature_noise: str | None = None
+    """RandomizationConfig.feature_noise ("step", "frame"); None: the checkpoint's."""
+    action_filter: tuple[float, float] | None = None
+    """EnvConfig.action_filter (thrower, catcher); None: the checkpoint's."""
+    out: Path | None = None
+    """Where to write the result (JSON); None: print only."""
+
+    def __post_init__(self) -> None:
+        for name in AGENTS:
+            if getattr(self, name) not in ROLES:
+                raise ValueError(f"MixConfig.{name} must be one of {ROLES}, got {getattr(self, name)!r}")
+        for part in self.expert_actions:
+            agent, _, piece = part.partition(".")
+            if agent not in AGENTS or piece not in ("arm", "hand"):
+                raise ValueError(f"MixConfig.expert_actions: 'agent.arm' or 'agent.hand', got {part!r}")
+        for term in self.off:
+            if term != "obs_noise" and term not in _SWITCHES:
+                raise ValueError(f"MixConfig.off: {term!r} is not 'obs_noise' or one of {_SWITCHES}")
+        for name in ("episodes", "num_envs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"MixConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+    def env_config(self):
+        cfg = run_env_config(
+            Path(self.checkpoint),
+            randomization=self.randomization,
+            num_envs=self.num_envs,
+            objects=self.objects,
+        )
+        changes = {t: False for t in self.off if t != "obs_noise"}
+        if "obs_noise" in self.off:
+            changes["obs_noise_std"] = 0.0
+        if self.feature_noise is not None:
+            changes["feature_noise"] = self.feature_noise
+        rand = dataclasses.replace(cfg.randomization, obs_noise_parts=tuple(self.noise_parts), **changes)
+        env = {} if self.action_filter is None else {"action_filter": tuple(self.action_filter)}
+        return dataclasses.replace(cfg, randomization=rand, **env)
+
+
+def run_mix(cfg: MixConfig) -> dict:
+    """Roll the mixed pair out; returns (and writes) success, hit and failure counts."""
+    env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
+    students = PolicyPair(Path(cfg.checkpoint), env)
+    experts = ExpertPair(env, seed=cfg.seed)
+    obs = env.reset(seed=cfg.seed)
+    per_env = -(-cfg.episodes // cfg.num_envs)
+    finished = np.zeros(env.num_envs, dtype=int)
+    success = hit = episodes = 0
+    failures: dict[str, int] = {}
+    while (finished < per_env).any():
+        state = PrivilegedState.from_env(env)
+        expert = {"thrower": experts.thrower.act(state), "catcher": experts.catcher.act(state)}
+        actions, _ = students.act(env, obs)
+        for a in AGENTS:
+            if getattr(cfg, a) == "expert":
+                actions[a] = expert[a]
+        for part in cfg.expert_actions:
+            agent, _, piece = part.partition(".")
+            sl = env.layout.action[agent][piece]
+            actions[agent][:, sl] = expert[agent][:, sl]
+        obs, _, _, _, info = env.step(actions)
+        for i in np.flatnonzero(info["done"] & (finished < per_env)):
+            episodes += 1
+            success += bool(info["success"][i])
+            hit += bool(info["hit"][i])
+            for k, m in info["failure_masks"].items():
+                failures[k] = failures.get(k, 0) + int(m[i])
+        finished += info["done"]
+    env.close()
+    result = {
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(cfg).items()},
+        "episodes": episodes,
+        "success": success / episodes,
+        "hit": hit / episodes,
+        "failures": failures,
+    }
+    if cfg.out is not None:
+        Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(cfg.out).write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def mix(cfg: MixConfig) -> str:
+    """The command: `run_mix`, summed up in one line."""
+    r = run_mix(cfg)
+    failures = ", ".join(f"{k} {v}" for k, v in r["failures"].items() if v)
+    return (
+        f"thrower {cfg.thrower}, catcher {cfg.catcher} ({cfg.checkpoint}; seed {cfg.seed}, {cfg.objects}): "
+        f"success {100 * r['success']:.1f} % of {r['episodes']}, hit {100 * r['hit']:.1f} %; "
+        f"{failures or 'no failures'}"
+    )

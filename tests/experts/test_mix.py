@@ -1,0 +1,62 @@
+"""`dydex experts mix`: students and experts per agent, on the same seeds."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dydex.envs import EnvConfig, HandoverEnv
+from dydex.envs.config import RandomizationConfig
+from dydex.experts.mix import MixConfig, run_mix
+
+GEOMETRIC = "checkpoints/mappo_cpu_geometric"
+SMALL = dict(checkpoint=GEOMETRIC, episodes=2, num_envs=2, objects="cube,sphere", seed=3)
+
+
+def test_students_given_every_expert_action_are_the_expert_pair(tmp_path):
+    experts = run_mix(MixConfig(thrower="expert", catcher="expert", **SMALL))
+    every_part = tuple(f"{a}.{p}" for a in ("thrower", "catcher") for p in ("arm", "hand"))
+    handed = run_mix(MixConfig(expert_actions=every_part, out=tmp_path / "mix.json", **SMALL))
+    assert handed["episodes"] == experts["episodes"] == 2
+    assert (handed["success"], handed["hit"], handed["failures"]) == (
+        experts["success"],
+        experts["hit"],
+        experts["failures"],
+    )
+    written = json.loads((tmp_path / "mix.json").read_text())
+    assert written["success"] == handed["success"] and written["config"]["expert_actions"] == list(every_part)
+
+
+def test_the_noise_goes_on_the_named_parts_only():
+    rand = RandomizationConfig(obs_noise_parts=("catcher.p_target",))
+    env = HandoverEnv(EnvConfig(num_envs=3, objects="cube", num_threads=1, randomization=rand), seed=1)
+    obs = env.reset(seed=1)
+    lay = env.layout.obs
+    noise = {a: obs[a] - env.obs_bias[a] for a in obs}
+    target = lay["catcher"].read(noise["catcher"], "p_target") - env.target
+    assert np.abs(target).min() > 0 and np.abs(target).max() < 0.1
+    np.testing.assert_allclose(lay["catcher"].read(noise["catcher"], "p_target") - target, env.target)
+    np.testing.assert_allclose(lay["thrower"].read(noise["thrower"], "p_target"), env.target, atol=1e-12)
+    np.testing.assert_allclose(
+        lay["catcher"].read(noise["catcher"], "q"), env.joint_pos("catcher"), atol=1e-12
+    )
+    with pytest.raises(ValueError, match="obs_noise_parts: no observation part 'catcher.f'"):
+        HandoverEnv(
+            EnvConfig(
+                num_envs=1, objects="cube", randomization=RandomizationConfig(obs_noise_parts=("catcher.f",))
+            )
+        )
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (dict(thrower="teacher"), "MixConfig.thrower must be one of"),
+        (dict(expert_actions=("catcher.wrist",)), "MixConfig.expert_actions"),
+        (dict(off=("gravity",)), "MixConfig.off: 'gravity' is not"),
+        (dict(episodes=0), "MixConfig.episodes must be >= 1"),
+    ],
+)
+def test_bad_settings_are_named(bad, match):
+    with pytest.raises(ValueError, match=match):
+        MixConfig(**bad)
