@@ -60,3 +60,27 @@ def test_the_noise_goes_on_the_named_parts_only():
 def test_bad_settings_are_named(bad, match):
     with pytest.raises(ValueError, match=match):
         MixConfig(**bad)
+
+
+def test_a_thrower_from_another_checkpoint_acts_for_the_thrower(tmp_path):
+    own = run_mix(MixConfig(**SMALL))
+    other = run_mix(MixConfig(thrower_checkpoint=GEOMETRIC, **SMALL))  # the same actor, loaded apart
+    assert (own["success"], own["hit"], own["failures"]) == (
+        other["success"],
+        other["hit"],
+        other["failures"],
+    )
+    # A thrower that sees only q_t cannot act in the env of one that sees 4 frames of q.
+    from dydex.demos.scripted import ScriptedThrowerConfig
+    from dydex.experts.distill import ExpertDistillConfig, distill_experts
+
+    run = distill_experts(
+        ExpertDistillConfig(
+            out=tmp_path / "h1", objects="cube", num_envs=1, rounds=1, steps_per_round=4, epochs=1,
+            minibatch_size=4, thrower_history=1, thrower=ScriptedThrowerConfig(rehearsals=1),
+        )
+    )  # fmt: skip
+    with pytest.raises(
+        ValueError, match=r"MixConfig.thrower_checkpoint: its thrower observes \('q', 'p_target', 'f'\)"
+    ):
+        run_mix(MixConfig(thrower_checkpoint=run, **SMALL))

@@ -22,6 +22,7 @@ import numpy as np
 
 from dydex.envs.config import RandomizationConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.envs.layout import layout_for
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import PolicyPair, run_env_config
 from dydex.experts.pair import ExpertPair
@@ -40,6 +41,9 @@ class MixConfig:
     """"student" or "expert"."""
     catcher: str = "student"
     """"student" or "expert"."""
+    thrower_checkpoint: Path | None = None
+    """Another checkpoint whose thrower is the thrower's student (its env must be `checkpoint`'s):
+    a thrower and a catcher distilled apart, paired. None: `checkpoint`'s thrower."""
     expert_actions: tuple[str, ...] = ()
     """Parts of a student's action its expert gives instead ("agent.arm", "agent.hand")."""
     episodes: int = 216
@@ -99,6 +103,15 @@ def run_mix(cfg: MixConfig) -> dict:
     """Roll the mixed pair out; returns (and writes) success, hit and failure counts."""
     env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
     students = PolicyPair(Path(cfg.checkpoint), env)
+    throwers = None
+    if cfg.thrower_checkpoint is not None:
+        theirs = layout_for(run_env_config(Path(cfg.thrower_checkpoint))).obs["thrower"]
+        if theirs.spans() != env.layout.obs["thrower"].spans():
+            raise ValueError(
+                f"MixConfig.thrower_checkpoint: its thrower observes {theirs.names}, the env of "
+                f"{cfg.checkpoint} gives {env.layout.obs['thrower'].names}"
+            )
+        throwers = PolicyPair(Path(cfg.thrower_checkpoint), env)
     experts = ExpertPair(env, seed=cfg.seed)
     obs = env.reset(seed=cfg.seed)
     per_env = -(-cfg.episodes // cfg.num_envs)
@@ -109,6 +122,8 @@ def run_mix(cfg: MixConfig) -> dict:
         state = PrivilegedState.from_env(env)
         expert = {"thrower": experts.thrower.act(state), "catcher": experts.catcher.act(state)}
         actions, _ = students.act(env, obs)
+        if throwers is not None:
+            actions["thrower"] = throwers.act(env, obs)[0]["thrower"]
         for a in AGENTS:
             if getattr(cfg, a) == "expert":
                 actions[a] = expert[a]
