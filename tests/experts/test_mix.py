@@ -80,7 +80,14 @@ def test_a_thrower_from_another_checkpoint_acts_for_the_thrower(tmp_path):
             minibatch_size=4, thrower_history=1, thrower=ScriptedThrowerConfig(rehearsals=1),
         )
     )  # fmt: skip
-    with pytest.raises(
-        ValueError, match=r"MixConfig.thrower_checkpoint: its thrower observes \('q', 'p_target', 'f'\)"
-    ):
+    with pytest.raises(ValueError, match=r"MixConfig: the thrower of .* observes \('q', 'p_target', 'f'\)"):
         run_mix(MixConfig(thrower_checkpoint=run, **SMALL))
+    with pytest.raises(ValueError, match=r"MixConfig: the thrower of .* observes"):
+        run_mix(MixConfig(ensemble=(run,), **SMALL))
+    # An ensemble of the checkpoint with itself acts as the checkpoint (the mean of equal actions).
+    doubled = run_mix(MixConfig(ensemble=(GEOMETRIC,), **SMALL))
+    assert (own["success"], own["hit"], own["failures"]) == (
+        doubled["success"],
+        doubled["hit"],
+        doubled["failures"],
+    )

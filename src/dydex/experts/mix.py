@@ -44,6 +44,9 @@ class MixConfig:
     thrower_checkpoint: Path | None = None
     """Another checkpoint whose thrower is the thrower's student (its env must be `checkpoint`'s):
     a thrower and a catcher distilled apart, paired. None: `checkpoint`'s thrower."""
+    ensemble: tuple[Path, ...] = ()
+    """Further checkpoints (their env must be `checkpoint`'s): each student's action is the mean of
+    its actor's and theirs (an ensemble of students trained apart, e.g. on other seeds)."""
     expert_actions: tuple[str, ...] = ()
     """Parts of a student's action its expert gives instead ("agent.arm", "agent.hand")."""
     episodes: int = 216
@@ -99,19 +102,24 @@ class MixConfig:
         return dataclasses.replace(cfg, randomization=rand, **env)
 
 
+def _pair(checkpoint: Path, env: HandoverEnv, agents: tuple[str, ...]) -> PolicyPair:
+    """The students of another checkpoint, once their observations are checked to be the env's."""
+    theirs = layout_for(run_env_config(Path(checkpoint))).obs
+    for a in agents:
+        if theirs[a].spans() != env.layout.obs[a].spans():
+            raise ValueError(
+                f"MixConfig: the {a} of {checkpoint} observes {theirs[a].names}, the env of the "
+                f"checkpoint gives {env.layout.obs[a].names}"
+            )
+    return PolicyPair(Path(checkpoint), env)
+
+
 def run_mix(cfg: MixConfig) -> dict:
     """Roll the mixed pair out; returns (and writes) success, hit and failure counts."""
     env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
     students = PolicyPair(Path(cfg.checkpoint), env)
-    throwers = None
-    if cfg.thrower_checkpoint is not None:
-        theirs = layout_for(run_env_config(Path(cfg.thrower_checkpoint))).obs["thrower"]
-        if theirs.spans() != env.layout.obs["thrower"].spans():
-            raise ValueError(
-                f"MixConfig.thrower_checkpoint: its thrower observes {theirs.names}, the env of "
-                f"{cfg.checkpoint} gives {env.layout.obs['thrower'].names}"
-            )
-        throwers = PolicyPair(Path(cfg.thrower_checkpoint), env)
+    throwers = None if cfg.thrower_checkpoint is None else _pair(cfg.thrower_checkpoint, env, ("thrower",))
+    members = [_pair(c, env, AGENTS) for c in cfg.ensemble]
     experts = ExpertPair(env, seed=cfg.seed)
     obs = env.reset(seed=cfg.seed)
     per_env = -(-cfg.episodes // cfg.num_envs)
@@ -124,6 +132,9 @@ def run_mix(cfg: MixConfig) -> dict:
         actions, _ = students.act(env, obs)
         if throwers is not None:
             actions["thrower"] = throwers.act(env, obs)[0]["thrower"]
+        if members:
+            acted = [m.act(env, obs)[0] for m in members]
+            actions = {a: np.mean([actions[a]] + [m[a] for m in acted], axis=0) for a in AGENTS}
         for a in AGENTS:
             if getattr(cfg, a) == "expert":
                 actions[a] = expert[a]
