@@ -11,6 +11,7 @@ from dydex.experts.distill import ExpertDistillConfig
 from dydex.pipeline import PipelineConfig, mappo_config, pipeline
 from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.config import load_run_config
+from dydex.rl.distill import DistillConfig
 
 
 def _cfg(out) -> PipelineConfig:
@@ -18,9 +19,19 @@ def _cfg(out) -> PipelineConfig:
     thrower = ScriptedThrowerConfig(rehearsals=1)
     return PipelineConfig(
         out=out,
-        stages=("pi_star", "prior", "mappo"),
+        stages=("pi_star", "prior", "ensemble", "mappo"),
         pi_star=BCDaggerConfig(**small, thrower=thrower),
         prior=ExpertDistillConfig(**small, thrower=thrower),
+        prior_seeds=2,
+        ensemble=DistillConfig(
+            feature_source="geometric",
+            objects="cube",
+            num_envs=2,
+            rounds=1,
+            steps_per_round=6,
+            epochs=1,
+            minibatch_size=8,
+        ),  # fmt: skip
         mappo_num_envs=4,
         mappo_iterations=2,
         mappo_critic_warmup=1,
@@ -37,9 +48,20 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     )
     cfg = _cfg(tmp_path)
     report = pipeline(cfg)
-    assert [line.split(":")[0] for line in report.splitlines()] == ["pi_star", "prior", "mappo"]
-    for stage in ("pi_star", "prior", "mappo"):
+    assert [line.split(":")[0] for line in report.splitlines()] == ["pi_star", "prior", "ensemble", "mappo"]
+    for stage in ("pi_star", "prior", "ensemble", "mappo"):
         assert (tmp_path / stage / "DONE").is_file()
+    # Two priors on seeds 0 and 1; the ensemble's student learned from both.
+    seeds = [
+        json.loads((tmp_path / d / "config.json").read_text())["distill"]["seed"]
+        for d in ("prior", "prior_seed1")
+    ]
+    assert seeds == [0, 1]
+    ens = json.loads((tmp_path / "ensemble" / "config.json").read_text())["distill"]
+    assert ens["teacher"] == str(tmp_path / "prior") and ens["teacher_ensemble"] == [
+        str(tmp_path / "prior_seed1")
+    ]
+    assert ens["feature_source"] == "geometric"
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
     # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
     run = load_run_config(tmp_path / "mappo")
@@ -48,7 +70,9 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.5)
     assert mappo_config(cfg, tmp_path / "mappo").env.num_envs == 4
     record = json.loads((tmp_path / "pipeline.json").read_text())
-    assert set(record) == {"pi_star", "prior", "mappo"} and all(v["seconds"] > 0 for v in record.values())
+    assert set(record) == {"pi_star", "prior", "ensemble", "mappo"} and all(
+        v["seconds"] > 0 for v in record.values()
+    )
     again = pipeline(cfg)
     assert all("skipped" in line for line in again.splitlines())
 

@@ -6,7 +6,10 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
 
     pi_star     `dydex bc dagger`: pi* from the scripted thrower (its teacher form), then
                 `dydex bc eval --randomize` (bc_eval.json beside it)
-    prior       `dydex experts distill`: both actors from the privileged experts, geometric f
+    prior       `dydex experts distill`: both actors from the privileged experts, geometric f, with
+                seeds seed ... seed + prior_seeds - 1 (OUT/prior, then OUT/prior_seed<k>)
+    ensemble    `dydex distill --feature-source geometric --teacher OUT/prior --teacher-ensemble
+                OUT/prior_seed<k> ...`: one geometric pair from the priors' mean actions, by DAgger
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher>`: the RGB student by DAgger from the
@@ -14,9 +17,11 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     eval        `dydex eval` of the geometric pair (`rgb_teacher`) and of the RGB pair, training
                 and unseen objects
 
-The shipped policies are the prior (`checkpoints/mappo_cpu_geometric`) and its RGB student
-(`checkpoints/mappo_rgb`): MAPPO from the prior lost its successes within a few hundred
-iterations in every run measured (docs/results.md), so it is a stage to run, not a default.
+The shipped policies are the ensemble's student (`checkpoints/mappo_cpu_geometric`) and the
+RGB student of the seed-`seed` prior (`checkpoints/mappo_rgb`): priors of the same recipe on
+other seeds differ by up to 15 points of success, and their mean action is better than any of
+them (docs/results.md). MAPPO from the prior lost its successes within a few hundred iterations
+in every run measured, so it is a stage to run, not a default.
 
 A stage whose `DONE` file exists is skipped; one that was stopped continues where it stopped (each
 command is resumable). `OUT/pipeline.json` records each stage's wall-clock, summed over sessions.
@@ -35,8 +40,8 @@ from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.distill import DistillConfig
 from dydex.serialize import write_json
 
-STAGES = ("pi_star", "prior", "mappo", "rgb", "eval")
-DEFAULT_STAGES = ("pi_star", "prior", "rgb", "eval")
+STAGES = ("pi_star", "prior", "ensemble", "mappo", "rgb", "eval")
+DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "rgb", "eval")
 
 
 @dataclass
@@ -49,13 +54,21 @@ class PipelineConfig:
     """Stages to run, in order (a stage needs the earlier ones' outputs): any of pi_star, prior,
     mappo, rgb, eval."""
     rgb_teacher: str = "prior"
-    """The geometric pair the RGB student learns from and the eval stage measures: "prior" or "mappo"."""
+    """The geometric pair the RGB student learns from: "prior", "ensemble" or "mappo"."""
+    geometric: str = "ensemble"
+    """The geometric pair the eval stage measures (the shipped one): "prior", "ensemble" or "mappo"."""
     seed: int = 0
     """Seed of every stage."""
     pi_star: BCDaggerConfig = field(default_factory=BCDaggerConfig)
     """pi*'s training (its `out` is OUT/pi_star)."""
     prior: ExpertDistillConfig = field(default_factory=ExpertDistillConfig)
     """The experts' distillation (its `out` is OUT/prior)."""
+    prior_seeds: int = 3
+    """Priors distilled, with seeds seed, seed + 1, ...: the ensemble stage's teachers."""
+    ensemble: DistillConfig = field(
+        default_factory=lambda: DistillConfig(feature_source="geometric", rounds=20)
+    )
+    """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble)."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20
@@ -77,10 +90,14 @@ class PipelineConfig:
     """Episodes per object of the RGB pair's evaluation."""
 
     def __post_init__(self) -> None:
-        if self.rgb_teacher not in ("prior", "mappo"):
-            raise ValueError(
-                f"PipelineConfig.rgb_teacher must be 'prior' or 'mappo', got {self.rgb_teacher!r}"
-            )
+        for name in ("rgb_teacher", "geometric"):
+            if getattr(self, name) not in ("prior", "ensemble", "mappo"):
+                raise ValueError(
+                    f"PipelineConfig.{name} must be 'prior', 'ensemble' or 'mappo', "
+                    f"got {getattr(self, name)!r}"
+                )
+        if self.prior_seeds < 1:
+            raise ValueError(f"PipelineConfig.prior_seeds must be >= 1, got {self.prior_seeds}")
         unknown = [s for s in self.stages if s not in STAGES]
         if unknown:
             raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
@@ -113,7 +130,24 @@ def stage_pi_star(cfg: PipelineConfig, out: Path) -> None:
 def stage_prior(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
 
-    distill_experts(dataclasses.replace(cfg.prior, out=out, seed=cfg.seed))
+    for out_k, seed in zip(prior_runs(cfg), range(cfg.seed, cfg.seed + cfg.prior_seeds), strict=True):
+        distill_experts(dataclasses.replace(cfg.prior, out=out_k, seed=seed))
+
+
+def prior_runs(cfg: PipelineConfig) -> list[Path]:
+    """The priors' run directories: OUT/prior (seed `seed`), then OUT/prior_seed<k>."""
+    return [cfg.out / "prior"] + [cfg.out / f"prior_seed{cfg.seed + k}" for k in range(1, cfg.prior_seeds)]
+
+
+def stage_ensemble(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.rl.distill import distill
+
+    first, *others = prior_runs(cfg)
+    distill(
+        dataclasses.replace(
+            cfg.ensemble, teacher=first, teacher_ensemble=tuple(others), out=out, seed=cfg.seed
+        )
+    )
 
 
 def mappo_config(cfg: PipelineConfig, out: Path):
@@ -174,7 +208,7 @@ def stage_eval(cfg: PipelineConfig, out: Path) -> None:
     from dydex.eval.evaluate import run as run_eval
 
     runs = [
-        ("geometric", cfg.out / cfg.rgb_teacher, cfg.eval_episodes),
+        ("geometric", cfg.out / cfg.geometric, cfg.eval_episodes),
         ("rgb", cfg.out / "rgb", cfg.rgb_eval_episodes),
     ]
     for name, checkpoint, episodes in runs:
@@ -198,6 +232,7 @@ def stage_eval(cfg: PipelineConfig, out: Path) -> None:
 RUNNERS = {
     "pi_star": stage_pi_star,
     "prior": stage_prior,
+    "ensemble": stage_ensemble,
     "mappo": stage_mappo,
     "rgb": stage_rgb,
     "eval": stage_eval,

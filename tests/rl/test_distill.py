@@ -118,3 +118,33 @@ def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():
         # Hand-worked: 1e-4 + 0.9e-3 (1 + cos(pi k / 4)) / 2, k = 0..4.
         expect = [1e-4 + 0.9e-3 * (1 + np.cos(np.pi * k / 4)) / 2 for k in range(5)]
         np.testing.assert_allclose(seen, expect, rtol=1e-9)
+
+
+def test_an_ensemble_of_teachers_labels_with_the_mean_of_their_actions(tmp_path):
+    other = TEACHER.parent / "mappo_rgb"  # the same observations (its f is rendered, here fed geometric)
+    cfg = _cfg(tmp_path, 1)
+    d = Distiller(DistillConfig(**{**cfg.__dict__, "teacher_ensemble": (other,)}))
+    privileged = d.env.privileged_observations()
+    labels = d.labels()
+    second, _ = load_agents(other, d.env)
+    for a in AGENTS:
+        obs = torch.as_tensor(privileged[a], dtype=torch.float32)
+        with torch.no_grad():
+            one, two = (t[a].actor(obs).clamp(-1, 1).numpy() for t in (d.teacher, second))
+        np.testing.assert_allclose(labels[a], (one + two) / 2, rtol=1e-6, atol=1e-7)
+        assert np.abs(one - two).max() > 1e-3  # two different teachers
+
+
+def test_an_ensemble_teacher_with_other_observations_is_refused(tmp_path):
+    from dydex.demos.scripted import ScriptedThrowerConfig
+    from dydex.experts.distill import ExpertDistillConfig, distill_experts
+
+    run = distill_experts(
+        ExpertDistillConfig(
+            out=tmp_path / "h1", objects="cube", num_envs=1, rounds=1, steps_per_round=4, epochs=1,
+            minibatch_size=4, thrower_history=1, thrower=ScriptedThrowerConfig(rehearsals=1),
+        )
+    )  # fmt: skip
+    cfg = _cfg(tmp_path / "student", 1)
+    with pytest.raises(ValueError, match="DistillConfig.teacher_ensemble: .* observes"):
+        Distiller(DistillConfig(**{**cfg.__dict__, "teacher_ensemble": (run,)}))

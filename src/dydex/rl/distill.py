@@ -40,6 +40,9 @@ class DistillConfig:
 
     teacher: Path = Path("checkpoints/mappo_cpu_geometric")
     """Run directory (or checkpoint file) of the teacher, trained on geometric features."""
+    teacher_ensemble: tuple[Path, ...] = ()
+    """Further teachers (same env and observations, e.g. the same recipe on other seeds): the labels
+    are the mean of every teacher's clipped action, and the student starts from `teacher`."""
     out: Path = Path("runs/distill_rgb")
     """Run directory of the student (continued if it holds a checkpoint)."""
     feature_source: str = "rgb"
@@ -316,6 +319,7 @@ class Distiller(DAgger):
     """DAgger from a teacher checkpoint on privileged observations (see the module doc)."""
 
     def __init__(self, cfg: DistillConfig) -> None:
+        from dydex.envs.layout import layout_for
         from dydex.eval.evaluate import checkpoint_file, load_agents, run_config, run_env_config
 
         if cfg.torch_threads:
@@ -335,6 +339,16 @@ class Distiller(DAgger):
         )
         self.env = HandoverEnv(env_cfg, seed=cfg.seed)
         self.teacher, _ = load_agents(teacher_file, self.env)
+        self.ensemble = [self.teacher]
+        for extra in cfg.teacher_ensemble:
+            other = checkpoint_file(extra)
+            theirs = layout_for(run_env_config(other)).spans()["obs"]
+            if theirs != self.env.layout.spans()["obs"]:
+                raise ValueError(
+                    f"DistillConfig.teacher_ensemble: {extra} observes {theirs}, the teacher "
+                    f"{cfg.teacher} {self.env.layout.spans()['obs']}"
+                )
+            self.ensemble.append(load_agents(other, self.env)[0])
         self.student = {a: copy.deepcopy(self.teacher[a]).train() for a in AGENTS}
         self.optimizers = {
             a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
@@ -353,11 +367,9 @@ class Distiller(DAgger):
         privileged = self.env.privileged_observations()
         with torch.no_grad():
             # The env clips actions to [-1, 1]: the clipped mean is what the teacher does.
+            obs = {a: torch.as_tensor(privileged[a], dtype=torch.float32) for a in AGENTS}
             return {
-                a: self.teacher[a]
-                .actor(torch.as_tensor(privileged[a], dtype=torch.float32))
-                .clamp(-1.0, 1.0)
-                .numpy()
+                a: torch.stack([t[a].actor(obs[a]).clamp(-1.0, 1.0) for t in self.ensemble]).mean(0).numpy()
                 for a in AGENTS
             }
 
