@@ -85,7 +85,8 @@ def test_a_thrower_from_another_checkpoint_acts_for_the_thrower(tmp_path):
     with pytest.raises(ValueError, match=r"MixConfig: the thrower of .* observes"):
         run_mix(MixConfig(ensemble=(run,), **SMALL))
     # An ensemble of the checkpoint with itself acts as the checkpoint (the mean of equal actions).
-    doubled = run_mix(MixConfig(ensemble=(GEOMETRIC,), **SMALL))
+    doubled = run_mix(MixConfig(ensemble=(GEOMETRIC,), out=tmp_path / "doubled.json", **SMALL))
+    assert json.loads((tmp_path / "doubled.json").read_text())["config"]["ensemble"] == [GEOMETRIC]
     assert (own["success"], own["hit"], own["failures"]) == (
         doubled["success"],
         doubled["hit"],

@@ -26,6 +26,7 @@ from dydex.envs.layout import layout_for
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import PolicyPair, run_env_config
 from dydex.experts.pair import ExpertPair
+from dydex.serialize import to_jsonable
 
 ROLES = ("student", "expert")
 _SWITCHES = tuple(f.name for f in dataclasses.fields(RandomizationConfig) if f.type in (bool, "bool"))
@@ -152,7 +153,7 @@ def run_mix(cfg: MixConfig) -> dict:
         finished += info["done"]
     env.close()
     result = {
-        "config": {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(cfg).items()},
+        "config": to_jsonable(cfg),
         "episodes": episodes,
         "success": success / episodes,
         "hit": hit / episodes,
