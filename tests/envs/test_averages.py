@@ -68,17 +68,3 @@ def test_each_average_folds_in_the_observed_values_and_restarts_at_a_reset():
         np.abs(lay["thrower"].read(obs["thrower"], "p_target_avg") - target).mean()
         < np.abs(lay["thrower"].read(obs["thrower"], "p_target") - target).mean()
     )
-
-
-def test_state_dict_carries_the_averages():
-    env, other = _env(), _env()
-    rng = np.random.default_rng(1)
-    env.reset(seed=5)
-    for _ in range(4):
-        env.step(_actions(env, rng))
-    other.reset(seed=9)
-    other.load_state_dict(env.state_dict())
-    actions = _actions(env, rng)
-    a, b = env.step(actions)[0], other.step(actions)[0]
-    for agent in a:
-        np.testing.assert_array_equal(a[agent], b[agent])

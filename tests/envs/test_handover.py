@@ -220,21 +220,32 @@ def test_feature_sources():
         features.make_feature_source("lidar", None)
 
 
-def test_state_dict_round_trip_continues_bit_for_bit():
-    env = make(num_envs=3)
+@pytest.mark.parametrize(
+    "memory",
+    [
+        {},
+        # What the observations keep of earlier steps travels with the env's state too.
+        dict(thrower_history=4, catcher_history=3),  # frames of q (envs.joint_history)
+        dict(averaged=("thrower.p_target", "thrower.f", "catcher.p_target"), average_weight=0.25),
+        dict(randomization=RandomizationConfig(feature_noise="frame")),  # each frame's own draw
+    ],
+)
+def test_state_dict_round_trip_continues_bit_for_bit(memory):
+    env = make(num_envs=3, **memory)
     env.reset(seed=2)
     rng = np.random.default_rng(1)
     for _ in range(20):
         env.step(random_actions(env, rng))
     saved = env.state_dict()
     actions = [random_actions(env, rng) for _ in range(30)]
-    ref = [env.step(a)[0]["catcher"] for a in actions]
-    other = make(num_envs=3)
+    ref = [env.step(a)[0] for a in actions]
+    other = make(num_envs=3, **memory)
     other.reset(seed=99)
     other.load_state_dict(saved)
-    out = [other.step(a)[0]["catcher"] for a in actions]
+    out = [other.step(a)[0] for a in actions]
     for x, y in zip(ref, out, strict=True):
-        assert np.array_equal(x, y)
+        for a in AGENTS:
+            assert np.array_equal(x[a], y[a])
 
 
 def test_privileged_observations_carry_the_geometric_features():

@@ -68,20 +68,6 @@ def test_each_frame_is_the_q_observed_on_that_step_with_its_noise(agent):
     assert resets == 2
 
 
-def test_state_dict_carries_the_history():
-    env, other = _env(4, catcher_history=3), _env(4, catcher_history=3)
-    rng = np.random.default_rng(1)
-    env.reset(seed=5)
-    for _ in range(5):
-        env.step(_random_actions(env, rng))
-    other.reset(seed=9)
-    other.load_state_dict(env.state_dict())
-    actions = _random_actions(env, rng)
-    a, b = env.step(actions)[0], other.step(actions)[0]
-    np.testing.assert_array_equal(a["thrower"], b["thrower"])
-    np.testing.assert_array_equal(a["catcher"], b["catcher"])
-
-
 def test_a_bare_array_restores_the_throwers_history():
     # An env state written when only the thrower could have frames of q holds them as one array.
     env = _env(3)

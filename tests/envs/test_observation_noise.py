@@ -64,18 +64,6 @@ def test_step_noise_redraws_every_frame_on_every_step():
         tau = new
 
 
-def test_frame_noise_is_restored_with_the_env():
-    env, other = _env("frame"), _env("frame")
-    env.reset(seed=4)
-    list(_steps(env, 3))
-    other.reset(seed=9)
-    other.load_state_dict(env.state_dict())
-    actions = {a: np.full((4, env.layout.action[a].dim), 0.1) for a in env.possible_agents}
-    a, b = env.step(actions)[0], other.step(actions)[0]
-    for agent in a:
-        np.testing.assert_array_equal(a[agent], b[agent])
-
-
 def test_unknown_mode_is_refused():
     with pytest.raises(ValueError, match="RandomizationConfig.feature_noise must be 'step' or 'frame'"):
         RandomizationConfig(feature_noise="pixel")

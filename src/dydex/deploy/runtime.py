@@ -263,7 +263,8 @@ class Runtime:
             w = float(m.agent(a).get("average_weight", 0.1))
             for name in parts:
                 if name.endswith("_avg"):
-                    base, prev = name[: -len("_avg")], self.averages[a].get(name[: -len("_avg")])
+                    base = name.removesuffix("_avg")
+                    prev = self.averages[a].get(base)
                     value = values[base] if prev is None else w * values[base] + (1.0 - w) * prev
                     self.averages[a][base] = values[name] = value
             for name, (start, stop) in parts.items():
