@@ -9,19 +9,20 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     prior       `dydex experts distill`: both actors from the privileged experts, geometric f, with
                 seeds seed ... seed + prior_seeds - 1 (OUT/prior, then OUT/prior_seed<k>)
     ensemble    `dydex distill --feature-source geometric --teacher OUT/prior --teacher-ensemble
-                OUT/prior_seed<k> ...`: one geometric pair from the priors' mean actions, by DAgger
+                OUT/prior_seed<k> ... --action-filter 0.5 0.5`: one geometric pair from the priors'
+                mean actions, by DAgger, its thrower's arm commands filtered as the catcher's
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher>`: the RGB student by DAgger from the
-                geometric pair (the prior by default)
-    eval        `dydex eval` of the geometric pair (`rgb_teacher`) and of the RGB pair, training
+                geometric pair (the ensemble's by default)
+    eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
-The shipped policies are the ensemble's student (`checkpoints/mappo_cpu_geometric`) and the
-RGB student of the seed-`seed` prior (`checkpoints/mappo_rgb`): priors of the same recipe on
-other seeds differ by up to 15 points of success, and their mean action is better than any of
-them (docs/results.md). MAPPO from the prior lost its successes within a few hundred iterations
-in every run measured, so it is a stage to run, not a default.
+The shipped policies are the ensemble's student (`checkpoints/mappo_cpu_geometric`) and its
+RGB student (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
+15 points of success, and their mean action is better than any of them (docs/results.md).
+MAPPO from the prior lost its successes within a few hundred iterations in every run measured,
+so it is a stage to run, not a default.
 
 A stage whose `DONE` file exists is skipped; one that was stopped continues where it stopped (each
 command is resumable). `OUT/pipeline.json` records each stage's wall-clock, summed over sessions.
@@ -53,7 +54,7 @@ class PipelineConfig:
     stages: tuple[str, ...] = DEFAULT_STAGES
     """Stages to run, in order (a stage needs the earlier ones' outputs): any of pi_star, prior,
     mappo, rgb, eval."""
-    rgb_teacher: str = "prior"
+    rgb_teacher: str = "ensemble"
     """The geometric pair the RGB student learns from: "prior", "ensemble" or "mappo"."""
     geometric: str = "ensemble"
     """The geometric pair the eval stage measures (the shipped one): "prior", "ensemble" or "mappo"."""
@@ -63,12 +64,16 @@ class PipelineConfig:
     """pi*'s training (its `out` is OUT/pi_star)."""
     prior: ExpertDistillConfig = field(default_factory=ExpertDistillConfig)
     """The experts' distillation (its `out` is OUT/prior)."""
-    prior_seeds: int = 3
-    """Priors distilled, with seeds seed, seed + 1, ...: the ensemble stage's teachers."""
+    prior_seeds: int = 5
+    """Priors distilled, with seeds seed, seed + 1, ...: the ensemble stage's teachers. Measured
+    (docs/results.md): the mean action of 5 priors succeeds in 81.9 %, that of 3 in 72.2 %."""
     ensemble: DistillConfig = field(
-        default_factory=lambda: DistillConfig(feature_source="geometric", rounds=20)
+        default_factory=lambda: DistillConfig(feature_source="geometric", rounds=20, action_filter=(0.5, 0.5))
     )
-    """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble)."""
+    """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble).
+    Its thrower's arm commands pass the 0.5 filter the catcher's do: the observation noise shakes a
+    memoryless thrower's commands, and the filter took its success with the privileged catcher from
+    74.5 to 90.7 % (docs/results.md)."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20

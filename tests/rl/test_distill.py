@@ -86,6 +86,8 @@ def test_bad_config_names_the_field():
         DistillConfig(beta_decay=2.0)
     with pytest.raises(ValueError, match="DistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr"):
         DistillConfig(lr=1e-4, lr_final=1e-3)
+    with pytest.raises(ValueError, match=r"DistillConfig.action_filter must be two weights .* in \(0, 1\]"):
+        DistillConfig(action_filter=(0.0, 0.5))
 
 
 def test_student_env_is_the_teachers_with_the_students_features(tmp_path):
@@ -102,6 +104,16 @@ def test_student_env_is_the_teachers_with_the_students_features(tmp_path):
     env = Distiller(DistillConfig(**{**cfg.__dict__, "teacher": teacher})).env.cfg
     assert (env.action_filter, env.catch_start_prob, env.target_low) == ((1.0, 0.3), 0.0, (0.4, 0.15, 1.22))
     assert (env.feature_source, env.num_envs, env.objects) == ("none", 4, "cube,sphere")
+
+
+def test_an_action_filter_replaces_the_teachers_in_the_students_env_and_config(tmp_path):
+    cfg = _cfg(tmp_path / "student", 1)
+    teacher_filter = Distiller(cfg).env.cfg.action_filter
+    filtered = {**cfg.__dict__, "out": tmp_path / "filtered", "action_filter": (0.4, 0.6)}
+    d = Distiller(DistillConfig(**filtered))
+    assert teacher_filter != (0.4, 0.6)
+    assert d.env.cfg.action_filter == (0.4, 0.6)
+    assert tuple(d.config["env"]["action_filter"]) == (0.4, 0.6)
 
 
 def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():

@@ -71,6 +71,10 @@ class DistillConfig:
     """Seed of the env, the teacher/student choice and the minibatches."""
     randomization: bool = True
     """Domain randomisation on while distilling."""
+    action_filter: tuple[float, float] | None = None
+    """EnvConfig.action_filter (thrower, catcher) of the student's env, and so of its checkpoint;
+    None: the teacher's. Measured: a 0.5 filter on the thrower's arm commands takes the ensemble's
+    students from 75.0 to 80.1 % before any retraining (docs/results.md)."""
     time_budget_s: float = 0.0
     """Stop after the round that passes this many seconds (0: no limit)."""
     torch_threads: int = 1
@@ -91,6 +95,13 @@ class DistillConfig:
             )
         if self.time_budget_s < 0:
             raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+        if self.action_filter is not None and (
+            len(self.action_filter) != 2 or not all(0.0 < w <= 1.0 for w in self.action_filter)
+        ):
+            raise ValueError(
+                "DistillConfig.action_filter must be two weights (thrower, catcher) in (0, 1], "
+                f"got {self.action_filter}"
+            )
 
 
 def round_schedule(optimizer: torch.optim.Optimizer, lr: float, lr_final: float, steps: int):
@@ -330,12 +341,14 @@ class Distiller(DAgger):
         if self.teacher_config["algo"]["algo"] != "mappo":
             raise ValueError("DistillConfig.teacher must be a mappo run (two agents)")
         # The teacher's env (action filter, target box, randomisation ranges) with the student's f.
+        filters = {} if cfg.action_filter is None else {"action_filter": tuple(cfg.action_filter)}
         env_cfg = run_env_config(
             teacher_file,
             randomization=cfg.randomization,
             num_envs=cfg.num_envs,
             objects=cfg.objects,
             feature_source=cfg.feature_source,
+            **filters,
         )
         self.env = HandoverEnv(env_cfg, seed=cfg.seed)
         self.teacher, _ = load_agents(teacher_file, self.env)
