@@ -66,7 +66,8 @@ class PipelineConfig:
     """The experts' distillation (its `out` is OUT/prior)."""
     prior_seeds: int = 5
     """Priors distilled, with seeds seed, seed + 1, ...: the ensemble stage's teachers. Measured
-    (docs/results.md): the mean action of 5 priors succeeds in 81.9 %, that of 3 in 72.2 %."""
+    (docs/results.md), their mean action with the thrower's filter: 3 priors 81.0 %, 5 86.1 %,
+    7 89.8 % success; the pair distilled from 7 was no better than from 5 (87.1 against 89.0 %)."""
     ensemble: DistillConfig = field(
         default_factory=lambda: DistillConfig(feature_source="geometric", rounds=20, action_filter=(0.5, 0.5))
     )
