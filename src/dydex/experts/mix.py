@@ -121,15 +121,18 @@ def run_mix(cfg: MixConfig) -> dict:
     students = PolicyPair(Path(cfg.checkpoint), env)
     throwers = None if cfg.thrower_checkpoint is None else _pair(cfg.thrower_checkpoint, env, ("thrower",))
     members = [_pair(c, env, AGENTS) for c in cfg.ensemble]
-    experts = ExpertPair(env, seed=cfg.seed)
+    # The experts act (and keep their episode state) only where one of their actions is used.
+    use_experts = "expert" in (cfg.thrower, cfg.catcher) or bool(cfg.expert_actions)
+    experts = ExpertPair(env, seed=cfg.seed) if use_experts else None
     obs = env.reset(seed=cfg.seed)
     per_env = -(-cfg.episodes // cfg.num_envs)
     finished = np.zeros(env.num_envs, dtype=int)
     success = hit = episodes = 0
     failures: dict[str, int] = {}
     while (finished < per_env).any():
-        state = PrivilegedState.from_env(env)
-        expert = {"thrower": experts.thrower.act(state), "catcher": experts.catcher.act(state)}
+        if experts is not None:
+            state = PrivilegedState.from_env(env)
+            expert = {"thrower": experts.thrower.act(state), "catcher": experts.catcher.act(state)}
         actions, _ = students.act(env, obs)
         if throwers is not None:
             actions["thrower"] = throwers.act(env, obs)[0]["thrower"]
@@ -144,12 +147,12 @@ def run_mix(cfg: MixConfig) -> dict:
             sl = env.layout.action[agent][piece]
             actions[agent][:, sl] = expert[agent][:, sl]
         obs, _, _, _, info = env.step(actions)
-        for i in np.flatnonzero(info["done"] & (finished < per_env)):
-            episodes += 1
-            success += bool(info["success"][i])
-            hit += bool(info["hit"][i])
-            for k, m in info["failure_masks"].items():
-                failures[k] = failures.get(k, 0) + int(m[i])
+        counted = info["done"] & (finished < per_env)
+        episodes += int(counted.sum())
+        success += int((info["success"] & counted).sum())
+        hit += int((info["hit"] & counted).sum())
+        for k, m in info["failure_masks"].items():
+            failures[k] = failures.get(k, 0) + int((m & counted).sum())
         finished += info["done"]
     env.close()
     result = {
