@@ -52,8 +52,7 @@ class PipelineConfig:
     out: Path = Path("runs/pipeline")
     """Folder of every stage's output (`OUT/<stage>`) and of pipeline.json."""
     stages: tuple[str, ...] = DEFAULT_STAGES
-    """Stages to run, in order (a stage needs the earlier ones' outputs): any of pi_star, prior,
-    mappo, rgb, eval."""
+    """Stages to run, in order (a stage needs the earlier ones' outputs): any of `STAGES`."""
     rgb_teacher: str = "ensemble"
     """The geometric pair the RGB student learns from: "prior", "ensemble" or "mappo"."""
     geometric: str = "ensemble"
