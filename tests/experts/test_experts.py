@@ -3,6 +3,7 @@ grasp, determinism and the eval entry point."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -13,7 +14,8 @@ from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import HandoverEnv
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import EvalConfig, evaluate
-from dydex.experts import ExpertPair, ScriptedCatcherConfig, crossing
+from dydex.experts import ExpertPair, ScriptedCatcher, ScriptedCatcherConfig, crossing
+from dydex.experts.catcher import INTERCEPT, READY
 
 
 def test_crossing_matches_the_analytic_parabola():
@@ -86,6 +88,37 @@ def test_privileged_state_is_the_true_state():
     assert state.contact["catcher"].dtype == bool and not state.contact["catcher"].any()
     assert state.q["catcher"].shape == (2, 13) and state.qdot["thrower"].shape == (2, 13)
     np.testing.assert_array_equal(state.target, env.target)
+    env.close()
+
+
+def test_the_catcher_reacts_to_a_slow_lob_once_it_is_clear_of_the_thrower():
+    """A steep lob comes toward the catcher at 0.4 m/s horizontally (the throws the catcher used to
+    miss by waiting for 0.5 m/s); it is thrown once it has left the thrower's hand for 2 steps."""
+    env = HandoverEnv(EnvConfig(num_envs=2, objects="cube"), seed=0)
+    env.reset(seed=0)
+    catcher = ScriptedCatcher(env)
+    state = PrivilegedState.from_env(env)
+    catcher.act(state)  # episode step 0: the ready pose is recorded
+    toward = catcher.p_ready - state.palm_pos["thrower"]
+    toward[:, 2] = 0.0
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+    lob = dataclasses.replace(
+        state,
+        p_obj=state.palm_pos["thrower"] + 0.1 * toward + np.array([0.0, 0.0, 0.15]),
+        v_obj=0.4 * toward + np.array([0.0, 0.0, 1.0]),
+        contact={"thrower": np.zeros(2, bool), "catcher": np.zeros(2, bool)},
+    )
+    phases = []
+    for step in (1, 2, 3):
+        catcher.act(dataclasses.replace(lob, episode_step=np.full(2, step)))
+        phases.append(catcher.phase.copy())
+    np.testing.assert_array_equal(phases[0], [READY, READY])  # one step without contact: a hop
+    np.testing.assert_array_equal(phases[1], [INTERCEPT, INTERCEPT])
+    slow = ScriptedCatcher(env, ScriptedCatcherConfig(release_speed=0.5))
+    slow.act(state)
+    for step in (1, 2, 3):
+        slow.act(dataclasses.replace(lob, episode_step=np.full(2, step)))
+    np.testing.assert_array_equal(slow.phase, [READY, READY])
     env.close()
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from dydex.assets import robot_constants as C
 from dydex.assets.objects import ObjectSpec, add_object_to_spec, get_object
 from dydex.assets.robot import AGENT_SIDES, RobotSpec, build_robot, grip_targets, human_pose
-from dydex.sim.contacts import add_contact_sensor
+from dydex.sim.contacts import add_contact_sensor, add_distance_sensor
 
 TIMESTEP = 1.0 / 120.0
 """Physics step (seconds): 120 Hz, the paper's simulation rate."""
@@ -93,6 +93,11 @@ class SceneConfig:
     its own: `RandomizationConfig.restitution_base` plus the sampled offset)."""
     hand_friction: float = 2.0
     """Sliding friction of the palm, finger and thumb geoms (rubber-like pads)."""
+    touch_tolerance: float = 0.001
+    """Metres: a hand touches the object when MuJoCo reports a contact between them or their
+    distance is below this (distance sensors; they measure only, the dynamics are unchanged). An
+    object at rest in a hand that the action noise jiggles loses MuJoCo contact for single steps
+    at 0.00-0.11 mm of separation; 0 counts MuJoCo contacts only."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.timestep <= 0.02:
@@ -109,7 +114,12 @@ class SceneConfig:
             )
         if self.object_condim not in (1, 3, 4, 6):
             raise ValueError(f"SceneConfig.object_condim must be one of 1, 3, 4, 6, got {self.object_condim}")
-        for name in ("object_torsional_friction", "object_rolling_friction", "hand_friction"):
+        for name in (
+            "object_torsional_friction",
+            "object_rolling_friction",
+            "hand_friction",
+            "touch_tolerance",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"SceneConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -133,6 +143,14 @@ class Scene:
     def hand_object_sensor(agent: str) -> str:
         """Contact sensor: contacts between an agent's hand (palm, fingers, thumb) and the object."""
         return f"{agent}_hand_object"
+
+    def hand_distance_sensors(self, agent: str) -> tuple[str, ...]:
+        """Distance sensors, one per body of an agent's hand, to the object (none with
+        `SceneConfig.touch_tolerance` 0)."""
+        if self.config.touch_tolerance <= 0:
+            return ()
+        side = self.robot.sides[AGENT_SIDES[agent]]
+        return tuple(f"{agent}_hand_object_distance_{body}" for body in side.hand_bodies)
 
     @staticmethod
     def arm_any_sensor(agent: str) -> str:
@@ -339,6 +357,10 @@ def build_scene(obj: str | ObjectSpec = "cube", config: SceneConfig | None = Non
         add_contact_sensor(spec, Scene.hand_object_sensor(agent), subtree1=f"{side}_hand", body2="object")
         add_contact_sensor(spec, Scene.arm_any_sensor(agent), subtree1=f"{side}_upper_arm")
         add_contact_sensor(spec, Scene.arm_object_sensor(agent), subtree1=f"{side}_upper_arm", body2="object")
+        if cfg.touch_tolerance > 0:
+            for body in robot.sides[side].hand_bodies:
+                name = f"{agent}_hand_object_distance_{body}"
+                add_distance_sensor(spec, name, body1=body, body2="object", cutoff=cfg.touch_tolerance)
     model = spec.compile()
     scene = Scene(spec=spec, model=model, robot=robot, obj=obj_spec, config=cfg)
 

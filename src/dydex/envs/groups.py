@@ -143,6 +143,7 @@ class ObjectGroups(Sequence[ObjectGroup]):
         for k, g in enumerate(self._groups):
             self._where[g.env_ids] = np.stack([np.full(len(g.env_ids), k), np.arange(len(g.env_ids))], 1)
         self._cache: dict[str, np.ndarray] | None = None
+        self._sensor_adr: dict[tuple[int, tuple[str, ...]], list[int]] = {}
 
     def __getitem__(self, k):  # type: ignore[override]
         return self._groups[k]
@@ -186,6 +187,16 @@ class ObjectGroups(Sequence[ObjectGroup]):
         out = np.empty(self.num_envs)
         for g in self._groups:
             out[g.env_ids] = g.sim.contact_count(sensor)
+        return out
+
+    def sensor_min(self, sensors: tuple[str, ...]) -> np.ndarray:
+        """The smallest reading of the scalar sensors `sensors`, per env. Shape: (num_envs,)."""
+        out = np.empty(self.num_envs)
+        for k, g in enumerate(self._groups):
+            adr = self._sensor_adr.get((k, sensors))
+            if adr is None:
+                adr = self._sensor_adr[k, sensors] = [int(g.scene.model.sensor(n).adr[0]) for n in sensors]
+            out[g.env_ids] = g.sim.data("sensordata")[:, adr].min(axis=1)
         return out
 
     # ------------------------------------------------------------------ physics

@@ -27,7 +27,6 @@ import numpy as np
 from gymnasium import spaces
 
 from dydex.assets.objects import resolve_objects
-from dydex.assets.scene import Scene
 from dydex.envs import privileged, terminations
 from dydex.envs.base import BatchedMARLEnv
 from dydex.envs.config import EnvConfig
@@ -38,7 +37,7 @@ from dydex.envs.joint_history import JointHistories
 from dydex.envs.layout import AGENTS, layout_for
 from dydex.envs.observation_noise import ObservationNoise
 from dydex.envs.rewards import reward_terms
-from dydex.envs.terminations import success_mask
+from dydex.envs.terminations import hand_touches, success_mask
 
 ACTION_DIM = 13
 """Action entries per agent of the default robot (7 arm + 6 hand); `env.layout.action` is exact."""
@@ -219,7 +218,7 @@ class HandoverEnv(BatchedMARLEnv):
 
         obj_pos = self.object_pos
         catcher_palm, thrower_palm = self.palm_pos("catcher"), self.palm_pos("thrower")
-        contact_left = self.contact_count(Scene.hand_object_sensor("catcher")) > 0
+        contact_left = hand_touches(self, "catcher")
         self.hit |= contact_left
         terms = reward_terms(
             self.cfg.reward,
@@ -244,7 +243,7 @@ class HandoverEnv(BatchedMARLEnv):
             failed |= mask
         terminated = failed | unstable
         truncated = (self.episode_length >= self.max_episode_length) & ~terminated
-        thrower_contact = self.contact_count(Scene.hand_object_sensor("thrower")) > 0
+        thrower_contact = hand_touches(self, "thrower")
         info = {
             "reward_terms": {k: np.where(unstable, 0.0, v) for k, v in terms.items()},
             "failures": {k: int(v.sum()) for k, v in failures.items()},

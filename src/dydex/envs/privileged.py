@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dydex.envs.terminations import hand_touches
+
 if TYPE_CHECKING:
     from dydex.envs.handover import HandoverEnv
 
@@ -57,7 +59,7 @@ class PrivilegedState:
             v_obj=env.object_vel.copy(),
             R_obj=R,
             w_obj=np.einsum("nij,nj->ni", R, w_local),
-            contact={a: env.contact_count(env.scene.hand_object_sensor(a)) > 0 for a in agents},
+            contact={a: hand_touches(env, a) for a in agents},
             palm_pos={a: env.palm_pos(a).copy() for a in agents},
             target=env.target.copy(),
             episode_step=env.episode_length.copy(),

@@ -40,6 +40,17 @@ def out_of_view(visible: np.ndarray) -> np.ndarray:
     return ~np.asarray(visible, dtype=bool)
 
 
+def hand_touches(env: Any, agent: str) -> np.ndarray:
+    """Whether an agent's hand touches the object: a MuJoCo contact between them, or a distance
+    below `SceneConfig.touch_tolerance` (an object at rest in the hand loses MuJoCo contact for
+    single steps at a fraction of a millimetre). Shape: (num_envs,) bool."""
+    touching = env.contact_count(Scene.hand_object_sensor(agent)) > 0
+    sensors = env.scene.hand_distance_sensors(agent)
+    if sensors:
+        touching |= env.groups.sensor_min(sensors) < env.scene.config.touch_tolerance
+    return touching
+
+
 def success_mask(
     truncated: np.ndarray, catcher_contact: np.ndarray, thrower_contact: np.ndarray
 ) -> np.ndarray:

@@ -72,7 +72,7 @@ class ScriptedCatcherConfig:
     """k_n, 1/s: pull of the redundant joint motion toward the ready posture."""
     damping: float = 0.02
     """lambda of the damped least-squares solve."""
-    release_speed: float = 0.5
+    release_speed: float = 0.3
     """m/s: the object counts as thrown once it has left the thrower's hand (`release_steps`) and
     moves this fast toward the catcher's palm (horizontally)."""
     release_steps: int = 2

@@ -114,6 +114,28 @@ def add_contact_sensor(
     )
 
 
+def add_distance_sensor(
+    spec: mujoco.MjSpec, name: str, *, body1: str, body2: str, cutoff: float
+) -> mujoco.MjsSensor:
+    """Add a distance sensor (`mjSENS_GEOMDIST`, `<sensor><distance body1 body2 cutoff/>`) to `spec`.
+
+    It reads the smallest signed distance in m between any geom of `body1` and any of `body2`
+    (negative: penetration), clamped to `cutoff` (pairs farther apart than it are not computed).
+    Like every sensor it only measures: the dynamics are the same with or without it.
+    """
+    if not cutoff > 0:
+        raise ValueError(f"distance sensor {name!r}: cutoff must be > 0 m, got {cutoff}")
+    return spec.add_sensor(
+        name=name,
+        type=mujoco.mjtSensor.mjSENS_GEOMDIST,
+        objtype=mujoco.mjtObj.mjOBJ_BODY,
+        objname=body1,
+        reftype=mujoco.mjtObj.mjOBJ_BODY,
+        refname=body2,
+        cutoff=cutoff,
+    )
+
+
 def _one_side(
     sensor: str, side: str, **criteria: tuple[mujoco.mjtObj, str | None]
 ) -> tuple[mujoco.mjtObj, str]:
