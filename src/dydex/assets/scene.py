@@ -150,7 +150,7 @@ class Scene:
         if self.config.touch_tolerance <= 0:
             return ()
         side = self.robot.sides[AGENT_SIDES[agent]]
-        return tuple(f"{agent}_hand_object_distance_{body}" for body in side.hand_bodies)
+        return tuple(_distance_sensor(agent, body) for body in side.hand_bodies)
 
     @staticmethod
     def arm_any_sensor(agent: str) -> str:
@@ -161,6 +161,11 @@ class Scene:
     def arm_object_sensor(agent: str) -> str:
         """Contact sensor: contacts of an agent's whole arm and hand with the object."""
         return f"{agent}_arm_object"
+
+
+def _distance_sensor(agent: str, body: str) -> str:
+    """Name of the distance sensor from one body of an agent's hand to the object."""
+    return f"{agent}_hand_object_distance_{body}"
 
 
 def _add_world(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
@@ -359,7 +364,7 @@ def build_scene(obj: str | ObjectSpec = "cube", config: SceneConfig | None = Non
         add_contact_sensor(spec, Scene.arm_object_sensor(agent), subtree1=f"{side}_upper_arm", body2="object")
         if cfg.touch_tolerance > 0:
             for body in robot.sides[side].hand_bodies:
-                name = f"{agent}_hand_object_distance_{body}"
+                name = _distance_sensor(agent, body)
                 add_distance_sensor(spec, name, body1=body, body2="object", cutoff=cfg.touch_tolerance)
     model = spec.compile()
     scene = Scene(spec=spec, model=model, robot=robot, obj=obj_spec, config=cfg)
