@@ -15,7 +15,7 @@ from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.envs.handover import AGENTS
 from dydex.eval.evaluate import load_agents
 from dydex.experts.distill import ExpertDistillConfig, ExpertDistiller, distill_experts
-from dydex.policies.human import BCEvalConfig, eval_bc, load_human_policy
+from dydex.policies.human import BCEvalConfig, eval_bc, load_human_policy, trained_action_filter
 from dydex.policies.human_dagger import BCDaggerConfig, HumanDagger, dagger_bc
 
 FAST = dict(rehearsals=1)  # one rehearsal: the plain ballistic aim, fast planning
@@ -170,6 +170,29 @@ def test_pi_star_dagger_labels_resume_and_sigma(tmp_path):
     assert replace(_bc_cfg(straight, 1), rounds=3).rounds == 3
     with pytest.raises(ValueError, match="beta_decay"):
         replace(_bc_cfg(straight, 1), beta_decay=2.0)
+
+
+def test_pi_star_is_trained_and_measured_under_the_thrower_arm_filter(tmp_path):
+    cfg = replace(_bc_cfg(tmp_path / "filtered", 1), action_filter=0.5)
+    assert HumanDagger(cfg).env.cfg.action_filter == (0.5, 1.0)
+    dagger_bc(cfg)
+    assert json.loads((tmp_path / "filtered" / "config.json").read_text())["dagger"]["action_filter"] == 0.5
+    assert trained_action_filter(tmp_path / "filtered") == 0.5
+    assert trained_action_filter(tmp_path / "nothing_here") == 1.0
+    small = {"objects": "cube", "episodes_per_object": 1, "num_envs": 1, "compare_scripted": False}
+    for given, used in ((None, 0.5), (1.0, 1.0)):
+        out = tmp_path / f"eval_{given}"
+        report = eval_bc(
+            BCEvalConfig(
+                checkpoint=tmp_path / "filtered" / "policy.pt", action_filter=given, out=out, **small
+            )
+        )
+        assert f"thrower arm filter weight: {used:g}" in report
+        assert json.loads((out / "bc_eval.json").read_text())["action_filter"] == used
+    with pytest.raises(ValueError, match=r"BCDaggerConfig.action_filter must be in \(0, 1\]"):
+        replace(cfg, action_filter=0.0)
+    with pytest.raises(ValueError, match=r"BCEvalConfig.action_filter must be in \(0, 1\]"):
+        BCEvalConfig(action_filter=1.5)
 
 
 def test_a_student_only_thrower_acts_with_its_network_and_does_not_learn(tmp_path):

@@ -159,9 +159,16 @@ def format_table(summary: dict[str, ObjectSummary], title: str = "thrower") -> s
 
 
 def make_env(
-    objects: str, num_envs: int, randomize: bool, num_threads: int, seed: int, episode_length_s: float = 3.0
+    objects: str,
+    num_envs: int,
+    randomize: bool,
+    num_threads: int,
+    seed: int,
+    episode_length_s: float = 3.0,
+    action_filter: float = 1.0,
 ) -> HandoverEnv:
-    """The env demonstrations are recorded and throws measured in (the catcher holds still)."""
+    """The env demonstrations are recorded and throws measured in (the catcher holds still).
+    `action_filter`: the thrower's weight in `EnvConfig.action_filter` (1: no filter)."""
     randomization = RandomizationConfig() if randomize else RandomizationConfig(enabled=False)
     cfg = EnvConfig(
         num_envs=num_envs,
@@ -169,6 +176,7 @@ def make_env(
         num_threads=num_threads,
         randomization=randomization,
         episode_length_s=episode_length_s,
+        action_filter=(action_filter, 1.0),
     )
     return HandoverEnv(cfg, seed=seed)
 

@@ -288,6 +288,9 @@ class BCEvalConfig:
     """Write the hand and object trajectories of some throws of each thrower here (PNG)."""
     randomize: bool = False
     """Domain randomisation on (observation and action noise included) for both throwers."""
+    action_filter: float | None = None
+    """The thrower's weight in `EnvConfig.action_filter`, for both throwers (1: no filter); None:
+    the one pi* was trained under (its config.json's `dagger.action_filter`, else 1)."""
     out: Path | None = None
     """Write `bc_eval.json` here: within_5cm, within_10cm (pi*'s closest approach to p_target),
     scripted_within_5cm, scripted_within_10cm, per object and pooled."""
@@ -302,6 +305,16 @@ class BCEvalConfig:
                 "BCEvalConfig.episodes_per_object and num_envs must be >= 1, "
                 f"got {self.episodes_per_object}, {self.num_envs}"
             )
+        if self.action_filter is not None and not 0.0 < self.action_filter <= 1.0:
+            raise ValueError(f"BCEvalConfig.action_filter must be in (0, 1], got {self.action_filter}")
+
+
+def trained_action_filter(checkpoint: str | Path) -> float:
+    """The thrower's arm filter weight pi* was trained under (1 if its config.json has none)."""
+    path = Path(checkpoint)
+    config = (path if path.is_dir() else path.parent) / CONFIG
+    resolved = json.loads(config.read_text()) if config.is_file() else {}
+    return float(resolved.get("dagger", {}).get("action_filter", 1.0))
 
 
 def eval_bc(cfg: BCEvalConfig) -> str:
@@ -328,10 +341,14 @@ def eval_bc(cfg: BCEvalConfig) -> str:
         after = f"{f['epoch']} epochs" if "epoch" in f else f"{f.get('round', '?')} DAgger rounds"
         lines.append(f"training: train MSE {f['train_mse']:.5f}, val MSE {f['val_mse']:.5f} after {after}")
     lines.append("sigma: " + " ".join(f"{s:.3f}" for s in policy.std.tolist()))
+    action_filter = trained_action_filter(cfg.checkpoint) if cfg.action_filter is None else cfg.action_filter
+    lines.append(f"thrower arm filter weight: {action_filter:g}")
     results = {}
     runs = [("pi*", human_thrower_fn(policy))]
     for name, make in runs + ([("scripted", None)] if cfg.compare_scripted else []):
-        env = make_env(cfg.objects, cfg.num_envs, cfg.randomize, cfg.num_threads, cfg.seed)
+        env = make_env(
+            cfg.objects, cfg.num_envs, cfg.randomize, cfg.num_threads, cfg.seed, action_filter=action_filter
+        )
         thrower = make if make is not None else scripted_thrower_fn(env, ScriptedThrowerConfig(), cfg.seed)
         results[name] = run_episodes(env, thrower, cfg.episodes_per_object, cfg.seed, progress=True)
         lines += ["", format_table(summarize(results[name]), name)]
@@ -342,12 +359,12 @@ def eval_bc(cfg: BCEvalConfig) -> str:
         plot_trajectories({k: results[k] for k in order}, cfg.figure)
         lines.append(f"\nfigure: {cfg.figure}")
     if cfg.out is not None:
-        path = write_bc_eval(cfg, {k: summarize(v) for k, v in results.items()})
+        path = write_bc_eval(cfg, {k: summarize(v) for k, v in results.items()}, action_filter)
         lines.append(f"\nwritten: {path}")
     return "\n".join(lines)
 
 
-def write_bc_eval(cfg: BCEvalConfig, summaries: dict) -> Path:
+def write_bc_eval(cfg: BCEvalConfig, summaries: dict, action_filter: float = 1.0) -> Path:
     """`cfg.out/bc_eval.json` from per-thrower `demos.evaluate.summarize` results."""
 
     def shares(s) -> dict:
@@ -364,6 +381,7 @@ def write_bc_eval(cfg: BCEvalConfig, summaries: dict) -> Path:
         "checkpoint": str(cfg.checkpoint),
         "objects": cfg.objects,
         "randomize": cfg.randomize,
+        "action_filter": action_filter,
         "seed": cfg.seed,
         "episodes_per_object": cfg.episodes_per_object,
         **{k: v for k, v in shares(mine["all"]).items() if k != "throws"},

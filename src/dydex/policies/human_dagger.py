@@ -68,6 +68,10 @@ class BCDaggerConfig:
     """Learning rate at the end of each round (cosine decay)."""
     randomize: bool = True
     """Domain randomisation on (observation and action noise included)."""
+    action_filter: float = 1.0
+    """The thrower's weight in `EnvConfig.action_filter`: its arm commands pass the low-pass filter
+    cmd_t = w a_t + (1 - w) cmd_{t-1} (1: none, the paper's Eq. 1), as the shipped pairs' do.
+    pi* is `bc eval`ed under the same filter (its config.json keeps it)."""
     seed: int = 0
     """Seed of the env, the thrower's variability, the follower choice and the minibatches."""
     time_budget_s: float = 0.0
@@ -95,6 +99,8 @@ class BCDaggerConfig:
             )
         if self.time_budget_s < 0:
             raise ValueError(f"BCDaggerConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
+        if not 0.0 < self.action_filter <= 1.0:
+            raise ValueError(f"BCDaggerConfig.action_filter must be in (0, 1], got {self.action_filter}")
         if self.num_threads < 0:
             raise ValueError(f"BCDaggerConfig.num_threads must be >= 0, got {self.num_threads}")
 
@@ -109,7 +115,9 @@ class HumanDagger:
             torch.set_num_threads(cfg.num_threads)
         torch.manual_seed(cfg.seed)
         self.cfg = cfg
-        self.env = make_env(cfg.objects, cfg.num_envs, cfg.randomize, 0, cfg.seed)
+        self.env = make_env(
+            cfg.objects, cfg.num_envs, cfg.randomize, 0, cfg.seed, action_filter=cfg.action_filter
+        )
         self.expert = ScriptedThrower(self.env, cfg.thrower, seed=cfg.seed)
         self.policy = HumanPolicy(cfg.policy)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr)
