@@ -13,6 +13,8 @@ import trimesh
 
 from dydex.assets.objects import (
     CATALOGUE,
+    SIZE_SCALES,
+    SIZED_OBJECTS,
     TRAIN_OBJECTS,
     UNSEEN_OBJECTS,
     ObjectSpec,
@@ -198,6 +200,19 @@ def test_resolve_objects_selections():
     assert [o.name for o in resolve_objects(["capsule", "train"])][:2] == ["capsule", "cone"]
     with pytest.raises(ObjectSpecError, match="known names: cone, cube"):
         resolve_objects(["cube", "teapot"])
+
+
+def test_train_sized_is_the_training_objects_and_their_larger_copies():
+    sized = resolve_objects("train_sized")
+    assert [o.name for o in sized] == list(EXPECTED_TRAIN + SIZED_OBJECTS)
+    assert SIZE_SCALES == (1.3, 1.6) and len(SIZED_OBJECTS) == 2 * 9 - 3
+    assert "big_cube_x1.6" not in SIZED_OBJECTS and "cuboid_b_x1.6" in SIZED_OBJECTS
+    copy = get_object("cuboid_b_x1.6")
+    assert copy.size == (0.064, 0.096, 0.192) and copy.split == "train"
+    assert copy.mass == CATALOGUE["cuboid_b"].mass and copy.shape == "box"
+    assert get_object("sphere_x1.3").size == (0.0455,)
+    assert not {o.name for o in sized} & set(UNSEEN_OBJECTS)  # unseen objects stay unseen
+    assert "cube_x1.3" not in CATALOGUE  # the catalogue (and "all") stays the paper's 18
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,7 @@ import json
 import math
 import re
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -260,17 +260,38 @@ _UNSEEN = (
     _gen("long_capsule", "capsule", (0.025, 0.16), 0.140, (0.75, 0.30, 0.55, 1.0), "unseen"),
 )
 
+SIZE_SCALES: tuple[float, ...] = (1.3, 1.6)
+"""Size factors of the training shapes' larger copies (group "train_sized"): size randomisation for
+training only. Every training object at each factor, but for the three that the privileged experts
+cannot throw or catch at 1.6 (`_UNCATCHABLE`; seed 5, 20 throws each: success 0, 0 and 50 %)."""
+_UNCATCHABLE = ("big_cube_x1.6", "big_sphere_x1.6", "cuboid_c_x1.6")
+_SIZED = tuple(
+    obj
+    for k in SIZE_SCALES
+    for o in _TRAIN
+    if (obj := replace(o, name=f"{o.name}_x{k:g}", size=tuple(round(v * k, 4) for v in o.size))).name
+    not in _UNCATCHABLE
+)
+
 TRAIN_OBJECTS: tuple[str, ...] = tuple(o.name for o in _TRAIN)
 UNSEEN_OBJECTS: tuple[str, ...] = tuple(o.name for o in _UNSEEN)
+SIZED_OBJECTS: tuple[str, ...] = tuple(o.name for o in _SIZED)
 CATALOGUE: dict[str, ObjectSpec] = {o.name: o for o in _TRAIN + _UNSEEN}
-_GROUPS = {"train": TRAIN_OBJECTS, "unseen": UNSEEN_OBJECTS, "all": TRAIN_OBJECTS + UNSEEN_OBJECTS}
+_SIZED_BY_NAME: dict[str, ObjectSpec] = {o.name: o for o in _SIZED}
+_GROUPS = {
+    "train": TRAIN_OBJECTS,
+    "unseen": UNSEEN_OBJECTS,
+    "all": TRAIN_OBJECTS + UNSEEN_OBJECTS,
+    "train_sized": TRAIN_OBJECTS + SIZED_OBJECTS,
+}
 _FILE_SUFFIXES = (".yaml", ".yml", ".json")
 
 
 def get_object(name: str) -> ObjectSpec:
-    """The catalogue object called ``name``; unknown names raise ObjectSpecError listing the known ones."""
+    """The catalogue object (or training-size copy, `SIZED_OBJECTS`) called ``name``; unknown names
+    raise ObjectSpecError listing the known ones."""
     try:
-        return CATALOGUE[name]
+        return CATALOGUE[name] if name in CATALOGUE else _SIZED_BY_NAME[name]
     except (KeyError, TypeError):
         raise ObjectSpecError(f"unknown object name {name!r}; known names: {', '.join(CATALOGUE)}") from None
 
@@ -278,7 +299,8 @@ def get_object(name: str) -> ObjectSpec:
 def resolve_objects(selection: str | Sequence[str]) -> list[ObjectSpec]:
     """Turn a selection into object specs, in order and without repeats.
 
-    selection: "train", "unseen", "all", a path to a .yaml/.yml/.json object file, an object name, a
+    selection: "train", "unseen", "all", "train_sized" (the training objects and their larger copies,
+    `SIZE_SCALES`), a path to a .yaml/.yml/.json object file, an object name, a
     comma-separated list of any of these, or a sequence of them.
     """
     if isinstance(selection, Path):
@@ -291,7 +313,7 @@ def resolve_objects(selection: str | Sequence[str]) -> list[ObjectSpec]:
         elif not isinstance(item, (str, Path)):
             raise ObjectSpecError(f"object selection entries must be names or paths, got {item!r}")
         elif str(item).strip() in _GROUPS:
-            found = [CATALOGUE[n] for n in _GROUPS[str(item).strip()]]
+            found = [get_object(n) for n in _GROUPS[str(item).strip()]]
         elif str(item).strip().lower().endswith(_FILE_SUFFIXES):
             found = load_object_file(str(item).strip())
         else:
