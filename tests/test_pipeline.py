@@ -8,7 +8,7 @@ import pytest
 
 from dydex.demos.scripted import ScriptedThrowerConfig
 from dydex.experts.distill import ExpertDistillConfig
-from dydex.pipeline import PipelineConfig, mappo_config, pipeline
+from dydex.pipeline import PipelineConfig, mappo_config, pipeline, prior_runs
 from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.config import load_run_config
 from dydex.rl.distill import DistillConfig
@@ -23,6 +23,7 @@ def _cfg(out) -> PipelineConfig:
         pi_star=BCDaggerConfig(**small, thrower=thrower),
         prior=ExpertDistillConfig(**small, thrower=thrower),
         prior_seeds=2,
+        prior_objects=("cube",),
         ensemble=DistillConfig(
             feature_source="geometric",
             objects="cube",
@@ -75,6 +76,21 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     )
     again = pipeline(cfg)
     assert all("skipped" in line for line in again.splitlines())
+
+
+def test_priors_are_distilled_on_each_object_set(tmp_path):
+    cfg = PipelineConfig(out=tmp_path, seed=3, prior_seeds=2)
+    assert cfg.prior_objects == ("train_sized", "train") and cfg.ensemble.objects == "train_sized"
+    assert prior_runs(cfg) == [
+        (tmp_path / "prior", "train_sized", 3),
+        (tmp_path / "prior_seed4", "train_sized", 4),
+        (tmp_path / "prior_train_seed3", "train", 3),
+        (tmp_path / "prior_train_seed4", "train", 4),
+    ]
+    with pytest.raises(ValueError, match="PipelineConfig.prior_objects"):
+        PipelineConfig(out=tmp_path, prior_objects=("train", "train"))
+    with pytest.raises(ValueError, match="PipelineConfig.prior_objects"):
+        PipelineConfig(out=tmp_path, prior_objects=())
 
 
 def test_unknown_stage_is_refused(tmp_path):

@@ -7,10 +7,13 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     pi_star     `dydex bc dagger`: pi* from the scripted thrower (its teacher form), then
                 `dydex bc eval --randomize` (bc_eval.json beside it)
     prior       `dydex experts distill`: both actors from the privileged experts, geometric f, with
-                seeds seed ... seed + prior_seeds - 1 (OUT/prior, then OUT/prior_seed<k>)
+                seeds seed ... seed + prior_seeds - 1 on each object set of `prior_objects`
+                (the training objects with their larger copies: OUT/prior, then
+                OUT/prior_seed<k>; the training objects: OUT/prior_train_seed<k>)
     ensemble    `dydex distill --feature-source geometric --teacher OUT/prior --teacher-ensemble
-                OUT/prior_seed<k> ... --action-filter 0.5 0.5`: one geometric pair from the priors'
-                mean actions, by DAgger, its thrower's arm commands filtered as the catcher's
+                OUT/prior_seed<k> ... OUT/prior_train_seed<k> ... --objects train_sized
+                --action-filter 0.5 0.5`: one geometric pair from the priors' mean actions, by
+                DAgger, its thrower's arm commands filtered as the catcher's
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher>`: the RGB student by DAgger from the
@@ -64,16 +67,29 @@ class PipelineConfig:
     prior: ExpertDistillConfig = field(default_factory=ExpertDistillConfig)
     """The experts' distillation (its `out` is OUT/prior)."""
     prior_seeds: int = 5
-    """Priors distilled, with seeds seed, seed + 1, ...: the ensemble stage's teachers. Measured
-    (docs/results.md), their mean action with the thrower's filter: 3 priors 81.0 %, 5 86.1 %,
-    7 89.8 % success; the pair distilled from 7 was no better than from 5 (87.1 against 89.0 %)."""
+    """Priors distilled on each of `prior_objects`, with seeds seed, seed + 1, ...: the ensemble
+    stage's teachers. Measured (docs/results.md), their mean action with the thrower's filter:
+    3 priors 81.0 %, 5 86.1 %, 7 89.8 % success; the pair distilled from 7 was no better than from
+    5 (87.1 against 89.0 %)."""
+    prior_objects: tuple[str, ...] = ("train_sized", "train")
+    """The object sets the priors are distilled on (`prior.objects`), `prior_seeds` on each: the
+    first set's in OUT/prior and OUT/prior_seed<k>, another set's in OUT/prior_<set>_seed<k>. The
+    training objects with their larger copies ("train_sized", docs/objects.md) and the training
+    objects alone: measured, ten priors on the two sets gave a pair at 90.4 % / 79.8 % (training /
+    unseen objects) against 90.6 % / 76.0 % from five on "train" (docs/results.md)."""
     ensemble: DistillConfig = field(
-        default_factory=lambda: DistillConfig(feature_source="geometric", rounds=20, action_filter=(0.5, 0.5))
+        default_factory=lambda: DistillConfig(
+            feature_source="geometric",
+            objects="train_sized",
+            num_envs=48,
+            rounds=20,
+            action_filter=(0.5, 0.5),
+        )
     )
-    """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble).
-    Its thrower's arm commands pass the 0.5 filter the catcher's do: the observation noise shakes a
-    memoryless thrower's commands, and the filter took its success with the privileged catcher from
-    74.5 to 90.7 % (docs/results.md)."""
+    """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble),
+    on the training objects and their larger copies (2 envs each). Its thrower's arm commands pass
+    the 0.5 filter the catcher's do: the observation noise shakes a memoryless thrower's commands,
+    and the filter took its success with the privileged catcher from 74.5 to 90.7 % (docs/results.md)."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20
@@ -87,8 +103,11 @@ class PipelineConfig:
     """Parallel envs of the MAPPO stage (the cpu profile's)."""
     mappo_iterations: int = 20000
     """Most MAPPO iterations (the time budget usually ends the stage first)."""
-    rgb: DistillConfig = field(default_factory=lambda: DistillConfig(rounds=12))
-    """The RGB distillation (its `teacher` is OUT/<rgb_teacher>, its `out` OUT/rgb)."""
+    rgb: DistillConfig = field(
+        default_factory=lambda: DistillConfig(rounds=12, objects="train_sized", num_envs=48)
+    )
+    """The RGB distillation (its `teacher` is OUT/<rgb_teacher>, its `out` OUT/rgb), on the objects
+    the ensemble's student learned on."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -103,6 +122,11 @@ class PipelineConfig:
                 )
         if self.prior_seeds < 1:
             raise ValueError(f"PipelineConfig.prior_seeds must be >= 1, got {self.prior_seeds}")
+        if not self.prior_objects or len(set(self.prior_objects)) != len(self.prior_objects):
+            raise ValueError(
+                "PipelineConfig.prior_objects must be one or more distinct object sets, "
+                f"got {self.prior_objects}"
+            )
         unknown = [s for s in self.stages if s not in STAGES]
         if unknown:
             raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
@@ -135,19 +159,28 @@ def stage_pi_star(cfg: PipelineConfig, out: Path) -> None:
 def stage_prior(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
 
-    for out_k, seed in zip(prior_runs(cfg), range(cfg.seed, cfg.seed + cfg.prior_seeds), strict=True):
-        distill_experts(dataclasses.replace(cfg.prior, out=out_k, seed=seed))
+    for out_k, objects, seed in prior_runs(cfg):
+        distill_experts(dataclasses.replace(cfg.prior, out=out_k, objects=objects, seed=seed))
 
 
-def prior_runs(cfg: PipelineConfig) -> list[Path]:
-    """The priors' run directories: OUT/prior (seed `seed`), then OUT/prior_seed<k>."""
-    return [cfg.out / "prior"] + [cfg.out / f"prior_seed{cfg.seed + k}" for k in range(1, cfg.prior_seeds)]
+def prior_runs(cfg: PipelineConfig) -> list[tuple[Path, str, int]]:
+    """The priors as (run directory, object set, seed): on the first of `prior_objects` OUT/prior
+    (seed `seed`), then OUT/prior_seed<k>; on another set OUT/prior_<set>_seed<k>."""
+    runs = []
+    for i, objects in enumerate(cfg.prior_objects):
+        for seed in range(cfg.seed, cfg.seed + cfg.prior_seeds):
+            if i > 0:
+                name = f"prior_{objects}_seed{seed}"
+            else:
+                name = "prior" if seed == cfg.seed else f"prior_seed{seed}"
+            runs.append((cfg.out / name, objects, seed))
+    return runs
 
 
 def stage_ensemble(cfg: PipelineConfig, out: Path) -> None:
     from dydex.rl.distill import distill
 
-    first, *others = prior_runs(cfg)
+    first, *others = (run for run, _, _ in prior_runs(cfg))
     distill(
         dataclasses.replace(
             cfg.ensemble, teacher=first, teacher_ensemble=tuple(others), out=out, seed=cfg.seed

@@ -50,8 +50,9 @@ class BCDaggerConfig:
     """Objects thrown."""
     num_envs: int = 72
     """Parallel envs."""
-    rounds: int = 6
-    """DAgger rounds."""
+    rounds: int = 12
+    """DAgger rounds. Measured (randomisation on, the 0.5 filter, 90 throws): 6 rounds (77,760
+    labels) 64 % of throws within 5 cm, 12 rounds 74 % (docs/results.md)."""
     steps_per_round: int = 180
     """Control steps per round (180: one 3 s episode per env)."""
     beta_decay: float = 1.0
@@ -68,10 +69,12 @@ class BCDaggerConfig:
     """Learning rate at the end of each round (cosine decay)."""
     randomize: bool = True
     """Domain randomisation on (observation and action noise included)."""
-    action_filter: float = 1.0
+    action_filter: float = 0.5
     """The thrower's weight in `EnvConfig.action_filter`: its arm commands pass the low-pass filter
-    cmd_t = w a_t + (1 - w) cmd_{t-1} (1: none, the paper's Eq. 1), as the shipped pairs' do.
-    pi* is `bc eval`ed under the same filter (its config.json keeps it)."""
+    cmd_t = w a_t + (1 - w) cmd_{t-1} (1: none, the paper's Eq. 1), as the shipped pairs' do, so
+    that the per-step observation noise does not pass straight into the arm's velocity commands.
+    Measured (6 rounds, randomisation on, 90 throws): 64 % of throws within 5 cm against 48.9 %
+    without it. pi* is `bc eval`ed under the same filter (its config.json keeps it)."""
     seed: int = 0
     """Seed of the env, the thrower's variability, the follower choice and the minibatches."""
     time_budget_s: float = 0.0
