@@ -48,18 +48,19 @@ class BCDaggerConfig:
     """Output folder: policy.pt and config.json (as `dydex bc train` writes them), the DAgger state."""
     objects: str = "train"
     """Objects thrown."""
-    num_envs: int = 72
-    """Parallel envs."""
+    num_envs: int = 144
+    """Parallel envs. Measured (randomisation on, the 0.5 filter, 90 throws; docs/results.md): 72
+    envs and 6 rounds (77,760 labels) 64 % of throws within 5 cm, 72 and 12 rounds 74 %, 144 and
+    12 rounds (311,040 labels, 40 epochs) 81 %."""
     rounds: int = 12
-    """DAgger rounds. Measured (randomisation on, the 0.5 filter, 90 throws): 6 rounds (77,760
-    labels) 64 % of throws within 5 cm, 12 rounds 74 % (docs/results.md)."""
+    """DAgger rounds."""
     steps_per_round: int = 180
     """Control steps per round (180: one 3 s episode per env)."""
     beta_decay: float = 1.0
     """beta_k = beta_decay^k: the share of envs following the scripted thrower in round k (1:
     behaviour cloning on the expert's own episodes, fresh ones every round; measured, the states
     a clock-free student visits made the thrower's imitation worse, docs/results.md)."""
-    epochs: int = 60
+    epochs: int = 40
     """Epochs over the aggregated labels per round."""
     minibatch_size: int = 512
     """Steps per Adam update."""
