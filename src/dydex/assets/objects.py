@@ -203,9 +203,7 @@ class ObjectSpec:
         return float(math.hypot(half[0], half[2]))
 
 
-# --------------------------------------------------------------------------------------------------------
-# Catalogue
-# --------------------------------------------------------------------------------------------------------
+# ---------------------------------------------- Catalogue -----------------------------------------------
 
 _GENERATED = "dydex, generated primitive"
 _GENERATED_CONE = f"dydex, generated {CONE_SEGMENTS}-segment cone mesh"
@@ -261,37 +259,29 @@ _UNSEEN = (
 )
 
 SIZE_SCALES: tuple[float, ...] = (1.3, 1.6)
-"""Size factors of the training shapes' larger copies (group "train_sized"): size randomisation for
-training only. Every training object at each factor, but for the three that the privileged experts
-cannot throw or catch at 1.6 (`_UNCATCHABLE`; seed 5, 20 throws each: success 0, 0 and 50 %)."""
+"""Size factors of the training objects' larger copies (group "train_sized", size randomisation for
+training), less three the privileged experts cannot hand over (`_UNCATCHABLE`, docs/objects.md)."""
 _UNCATCHABLE = ("big_cube_x1.6", "big_sphere_x1.6", "cuboid_c_x1.6")
-_SIZED = tuple(
-    obj
-    for k in SIZE_SCALES
-    for o in _TRAIN
-    if (obj := replace(o, name=f"{o.name}_x{k:g}", size=tuple(round(v * k, 4) for v in o.size))).name
-    not in _UNCATCHABLE
-)
 
+
+def _larger(o: ObjectSpec, k: float) -> ObjectSpec:
+    return replace(o, name=f"{o.name}_x{k:g}", size=tuple(round(v * k, 4) for v in o.size))
+
+
+_SIZED = tuple(c for k in SIZE_SCALES for o in _TRAIN if (c := _larger(o, k)).name not in _UNCATCHABLE)
 TRAIN_OBJECTS: tuple[str, ...] = tuple(o.name for o in _TRAIN)
 UNSEEN_OBJECTS: tuple[str, ...] = tuple(o.name for o in _UNSEEN)
 SIZED_OBJECTS: tuple[str, ...] = tuple(o.name for o in _SIZED)
 CATALOGUE: dict[str, ObjectSpec] = {o.name: o for o in _TRAIN + _UNSEEN}
-_SIZED_BY_NAME: dict[str, ObjectSpec] = {o.name: o for o in _SIZED}
-_GROUPS = {
-    "train": TRAIN_OBJECTS,
-    "unseen": UNSEEN_OBJECTS,
-    "all": TRAIN_OBJECTS + UNSEEN_OBJECTS,
-    "train_sized": TRAIN_OBJECTS + SIZED_OBJECTS,
-}
+_GROUPS = {"train": TRAIN_OBJECTS, "unseen": UNSEEN_OBJECTS, "all": TRAIN_OBJECTS + UNSEEN_OBJECTS}
+_GROUPS["train_sized"] = TRAIN_OBJECTS + SIZED_OBJECTS
 _FILE_SUFFIXES = (".yaml", ".yml", ".json")
 
 
 def get_object(name: str) -> ObjectSpec:
-    """The catalogue object (or training-size copy, `SIZED_OBJECTS`) called ``name``; unknown names
-    raise ObjectSpecError listing the known ones."""
+    """The catalogue object or larger copy called ``name``; unknown names raise ObjectSpecError."""
     try:
-        return CATALOGUE[name] if name in CATALOGUE else _SIZED_BY_NAME[name]
+        return CATALOGUE[name] if name in CATALOGUE else {o.name: o for o in _SIZED}[name]
     except (KeyError, TypeError):
         raise ObjectSpecError(f"unknown object name {name!r}; known names: {', '.join(CATALOGUE)}") from None
 
@@ -406,9 +396,7 @@ def save_object_file(objects: Sequence[ObjectSpec], path: str | Path) -> Path:
     return path
 
 
-# --------------------------------------------------------------------------------------------------------
-# MuJoCo
-# --------------------------------------------------------------------------------------------------------
+# ----------------------------------------------- MuJoCo -------------------------------------------------
 
 
 def add_object_to_spec(
