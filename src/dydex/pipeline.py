@@ -75,8 +75,9 @@ class PipelineConfig:
     """The object sets the priors are distilled on (`prior.objects`), `prior_seeds` on each: the
     first set's in OUT/prior and OUT/prior_seed<k>, another set's in OUT/prior_<set>_seed<k>. The
     training objects with their larger copies ("train_sized", docs/objects.md) and the training
-    objects alone: measured, ten priors on the two sets gave a pair at 90.4 % / 79.8 % (training /
-    unseen objects) against 90.6 % / 76.0 % from five on "train" (docs/results.md)."""
+    objects alone. Measured (docs/results.md, training / unseen objects): five on "train" gave a
+    pair at 90.6 / 76.0 %, and adding five on "train_sized" 90.4 / 79.8 %; this recipe run from
+    nothing, its "train" priors from another run of the same command, 91.1 / 75.7 %."""
     ensemble: DistillConfig = field(
         default_factory=lambda: DistillConfig(
             feature_source="geometric",
