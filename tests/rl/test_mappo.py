@@ -1,5 +1,6 @@
 """MAPPO pieces: the KL regulariser, one update on a fixed batch, running normalisers."""
 
+import pytest
 import torch
 
 from dydex.policies.networks import RunningNorm
@@ -89,3 +90,26 @@ def test_running_norm_matches_batch_statistics():
     torch.testing.assert_close(norm.var, x.var(0, unbiased=False), rtol=1e-6, atol=1e-6)
     y = norm(x)
     torch.testing.assert_close(y.mean(0), torch.zeros(3, dtype=torch.float64), atol=1e-6, rtol=0)
+
+
+def test_anchor_pulls_the_actor_back_toward_its_start():
+    torch.manual_seed(0)
+    cfg = MAPPOConfig(hidden=(32, 32), epochs=30, minibatch_size=256, lr=3e-3)
+    start = Agent(AgentSpec("catcher", 6, 4, 5), cfg)
+    agent = Agent(AgentSpec("catcher", 6, 4, 5), cfg)  # another initialisation: far from the start
+    with torch.no_grad():
+        agent.actor.net[-1].bias.fill_(0.3)
+    batch = _batch(agent)
+    batch.advantages = torch.zeros_like(batch.advantages)
+    kl = lambda: gaussian_kl(start.actor.distribution(batch.obs), agent.actor.distribution(batch.obs)).mean()  # noqa: E731
+    with torch.no_grad():
+        before = kl()
+    # Equal sigmas, every mean off by 0.3 in 4 dims: KL = 4 * 0.3^2 / (2 sigma^2) at the first step.
+    sigma = cfg.init_std
+    assert before.item() == pytest.approx(4 * 0.09 / (2 * sigma**2), rel=0.05)
+    stats = update(agent, cfg, batch, torch.Generator().manual_seed(0), anchor=start.actor, anchor_coef=1.0)
+    with torch.no_grad():
+        assert kl() < 0.5 * before
+    assert stats["kl_anchor"] > 0.0
+    idle = update(agent, cfg, batch, torch.Generator().manual_seed(0), anchor=start.actor, anchor_coef=0.0)
+    assert "kl_anchor" not in idle

@@ -314,3 +314,57 @@ def test_critic_warmup_holds_the_actors_still_then_lets_them_learn(tmp_path):
     actor = [k for k in moved if ".actor.net." in f".{k}"]
     assert any(not torch.equal(moved[k], warm[k]) for k in actor)  # after the warm-up they learn
     assert trainer.algorithm.state_dict()["updates"] == 3
+
+
+def test_warm_start_anchor_holds_the_start_and_its_normalisers_stay_frozen(tmp_path):
+    source = Trainer(tiny(tmp_path, iterations=2, run_name="source", seed=1))
+    source.train()
+    ckpt = tmp_path / "source" / "checkpoint.pt"
+    algo = dataclasses.replace(tiny(tmp_path).algo, anchor_coef=0.5, anchor_decay=4, critic_warmup=1)
+    warm = Trainer(tiny(tmp_path, run_name="anchored", seed=2, init_from=ckpt, algo=algo))
+    loaded = {
+        a: {k: v.clone() for k, v in ag.actor.state_dict().items()} for a, ag in warm.algorithm.agents.items()
+    }
+    for a, anchor in warm.algorithm.anchors.items():
+        for k, v in anchor.state_dict().items():
+            assert torch.equal(v, source.algorithm.agents[a].actor.state_dict()[k]), (a, k)
+    metrics = {}
+    for _ in range(3):
+        warm.collect()
+        metrics = warm.learn()
+    for a, ag in warm.algorithm.agents.items():
+        for k in ("mean", "var", "count"):  # the actors' inputs are the ones they were trained on
+            assert torch.equal(getattr(ag.actor.obs_norm, k), loaded[a][f"obs_norm.{k}"]), (a, k)
+        assert not torch.equal(ag.actor.net[0].weight, loaded[a]["net.0.weight"])  # the actor learned
+        assert 0.0 < metrics[f"losses/{a}/kl_anchor"] < 1.0
+    # The weight falls linearly over 4 updates after the 1-update warm-up: the first actor update
+    # (the 2nd) has all of it, the 3rd 0.5 * (1 - 1/4), the 4th will have 0.5 * (1 - 2/4).
+    assert metrics["policy/anchor_coef"] == pytest.approx(0.375)
+    assert warm.algorithm.anchor_weight() == pytest.approx(0.25)
+    # Without the freeze the normalisers fold in each rollout, as a fresh actor's do.
+    algo = dataclasses.replace(algo, freeze_warm_norm=False, anchor_coef=0.0)
+    thawed = Trainer(tiny(tmp_path, run_name="thawed", seed=2, init_from=ckpt, algo=algo))
+    before = float(thawed.algorithm.agents["catcher"].actor.obs_norm.count)
+    thawed.collect()
+    thawed.learn()
+    assert float(thawed.algorithm.agents["catcher"].actor.obs_norm.count) == pytest.approx(before + 16 * 8)
+    assert thawed.algorithm.anchors == {}
+
+
+def test_anchored_warm_start_resumes_exactly(tmp_path):
+    source = Trainer(tiny(tmp_path, iterations=1, run_name="source", seed=1))
+    source.train()
+    ckpt = tmp_path / "source" / "checkpoint.pt"
+    algo = dataclasses.replace(tiny(tmp_path).algo, anchor_coef=0.3)
+    full = Trainer(tiny(tmp_path, iterations=3, run_name="full", init_from=ckpt, algo=algo))
+    full.train()
+    Trainer(tiny(tmp_path, iterations=2, run_name="killed", init_from=ckpt, algo=algo)).train()
+    resumed = Trainer(tiny(tmp_path, iterations=3, init_from=ckpt, algo=algo, resume=tmp_path / "killed"))
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert resumed.algorithm.frozen_norm == {"thrower", "catcher"}
+    for name, anchor in resumed.algorithm.anchors.items():
+        for k, v in anchor.state_dict().items():
+            assert torch.equal(v, full.algorithm.anchors[name].state_dict()[k]), (name, k)

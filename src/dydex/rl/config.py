@@ -73,6 +73,17 @@ class MAPPOConfig:
     critic_warmup: int = 0
     """Updates at the start in which only the critics learn and the actors hold still: for a run
     warm-started from actors whose critics are untrained (`dydex experts distill`)."""
+    anchor_coef: float = 0.0
+    """Weight of KL(pi_0 || pi) added to each warm-started actor's loss, pi_0 the actor as
+    `TrainConfig.init_from` gave it (Eq. 13's term with the starting pair in pi*'s place; 0: off).
+    Keeps a fine-tuned pair near the pair it started from."""
+    anchor_decay: int = 0
+    """Updates over which `anchor_coef` falls linearly to 0, counted from the end of the critic
+    warm-up (0: it stays constant)."""
+    freeze_warm_norm: bool = True
+    """The warm-started actors keep the observation normalisers they were trained with (False:
+    these go on folding in every rollout, as a fresh actor's do). A distilled actor's normaliser
+    holds a few thousand samples, so one rollout of RL would otherwise move the actor's inputs."""
     algo: str = "mappo"
     """The learner (`rl.algorithm.ALGORITHMS`): "mappo", two agents (CTDE); "ppo", one agent on both
     arms through `SingleAgentHandoverEnv` (the w/o multi-agent ablation); or a registered other."""
@@ -94,6 +105,8 @@ class MAPPOConfig:
             "beta2": self.beta2 >= 0.0,
             "lambda_reg": 0.0 <= self.lambda_reg <= 1.0,
             "critic_warmup": self.critic_warmup >= 0,
+            "anchor_coef": self.anchor_coef >= 0.0,
+            "anchor_decay": self.anchor_decay >= 0,
             "warm_start_std": self.warm_start_std >= 0.0,
         }
         allowed = {
@@ -104,6 +117,7 @@ class MAPPOConfig:
             "minibatch_size": ">= 1",
             "rollout_steps": ">= 1",
             "critic_warmup": ">= 0",
+            "anchor_decay": ">= 0",
         }
         for name, ok in checks.items():
             if not ok:

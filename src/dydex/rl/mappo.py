@@ -8,6 +8,7 @@ gradient-norm clipping, several epochs of shuffled minibatches over one rollout.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -98,6 +99,8 @@ def update(
     allreduce=None,
     human_dims: int | slice | None = None,
     train_actor: bool = True,
+    anchor: GaussianActor | None = None,
+    anchor_coef: float = 0.0,
 ) -> dict[str, float]:
     """K epochs of minibatch PPO on one agent's batch. Returns mean losses and statistics.
 
@@ -109,11 +112,14 @@ def update(
     `human_dims`: the KL covers these action dims (a slice, or an int for the first ones: the
     thrower's part of the single-agent ablation's 26-dim action); None: all.
     `train_actor` False: the critic's loss alone (the actor gets no gradient and does not move).
+    `anchor`, `anchor_coef`: a frozen actor (the warm start's) and the weight of KL(anchor || pi)
+    added to the actor's loss, `MAPPOConfig.anchor_coef`.
     """
     n = batch.obs.shape[0]
     mb = min(cfg.minibatch_size, n)
     stats: dict[str, list[float]] = {
-        k: [] for k in ("policy_loss", "value_loss", "entropy", "kl_human", "approx_kl", "clip_frac")
+        k: []
+        for k in ("policy_loss", "value_loss", "entropy", "kl_human", "kl_anchor", "approx_kl", "clip_frac")
     }
     for _ in range(cfg.epochs):
         perm = torch.randperm(n, generator=generator)
@@ -140,6 +146,12 @@ def update(
                 kl_human = gaussian_kl(human, own).mean()
                 loss = (1.0 - lambda_reg) * loss + lambda_reg * kl_human
                 stats["kl_human"].append(kl_human.item())
+            if anchor is not None and anchor_coef > 0.0:
+                with torch.no_grad():
+                    start = anchor.distribution(batch.obs[idx])
+                kl_anchor = gaussian_kl(start, dist).mean()
+                loss = loss + anchor_coef * kl_anchor
+                stats["kl_anchor"].append(kl_anchor.item())
             if not train_actor:  # the critic's warm-up: the statistics above, no actor gradient
                 loss = torch.zeros(())
 
@@ -249,6 +261,10 @@ class MAPPO:
         self.recorded = {"lambda_reg_effective": self.lambda_reg}
         self.updates = 0
         """Updates done (the critic warm-up counts them)."""
+        self.anchors: dict[str, GaussianActor] = {}
+        """The warm-started actors as they started (`MAPPOConfig.anchor_coef`), frozen."""
+        self.frozen_norm: set[str] = set()
+        """Agents whose actor's observation normaliser no longer updates (`freeze_warm_norm`)."""
         self._clear()
 
     def _clear(self) -> None:
@@ -295,7 +311,8 @@ class MAPPO:
         for name, agent in self.agents.items():
             data = {k: torch.stack(v) for k, v in self._buf[name].items()}
             # Normalisers first (observations, states), so acting and learning use the same statistics.
-            agent.actor.obs_norm.update(data["obs"], self.reduce)
+            if name not in self.frozen_norm:
+                agent.actor.obs_norm.update(data["obs"], self.reduce)
             agent.critic.state_norm.update(states, self.reduce)
             values, adv, returns = compute_advantages(
                 agent,
@@ -334,14 +351,26 @@ class MAPPO:
                 human_dims=self.thrower_part,
                 allreduce=self.allreduce,
                 train_actor=self.updates >= cfg.critic_warmup,
+                anchor=self.anchors.get(name),
+                anchor_coef=self.anchor_weight(),
             )
             for k, v in stats.items():
                 out[f"losses/{name}/{k}"] = v
             out[f"policy/{name}/std"] = agent.actor.log_std.exp().mean().item()
             out[f"policy/{name}/value_mean"] = values.mean().item()
+        out["policy/anchor_coef"] = self.anchor_weight()
         self.updates += 1
         self._clear()
         return out
+
+    def anchor_weight(self) -> float:
+        """`anchor_coef` at this update: constant, or falling linearly to 0 over `anchor_decay`
+        updates after the critic warm-up."""
+        cfg = self.cfg
+        if cfg.anchor_decay == 0:
+            return cfg.anchor_coef
+        done = max(self.updates - cfg.critic_warmup, 0)
+        return cfg.anchor_coef * max(1.0 - done / cfg.anchor_decay, 0.0)
 
     # ------------------------------------------------------------------ state
 
@@ -351,10 +380,17 @@ class MAPPO:
             "agents": {a: _to_cpu(ag.state_dict()) for a, ag in self.agents.items()},
             "optimizers": {a: _to_cpu(ag.optimizer.state_dict()) for a, ag in self.agents.items()},
             "updates": self.updates,
+            "anchors": {a: _to_cpu(actor.state_dict()) for a, actor in self.anchors.items()},
+            "frozen_norm": sorted(self.frozen_norm),
         }
 
     def load_state_dict(self, state: dict) -> None:
         self.updates = int(state.get("updates", 0))
+        self.frozen_norm = set(state.get("frozen_norm", ()))
+        self.anchors = {}
+        for a, actor_state in state.get("anchors", {}).items():
+            self._set_anchor(a)
+            self.anchors[a].load_state_dict(actor_state)
         for a, ag in self.agents.items():
             ag.load_state_dict(state["agents"][a])
             if "optimizers" in state:
@@ -375,6 +411,15 @@ class MAPPO:
                 if self.cfg.warm_start_std > 0:
                     with torch.no_grad():
                         agent.actor.log_std.fill_(math.log(self.cfg.warm_start_std))
+                if self.cfg.freeze_warm_norm:
+                    self.frozen_norm.add(name)
+                if self.cfg.anchor_coef > 0:
+                    self._set_anchor(name)
+
+    def _set_anchor(self, name: str) -> None:
+        """A frozen copy of `name`'s actor as it is now, the anchor of its KL term."""
+        anchor = copy.deepcopy(self.agents[name].actor).requires_grad_(False)
+        self.anchors[name] = anchor.to(self.device)
 
     def modules(self) -> list[nn.Module]:
         return list(self.agents.values())
