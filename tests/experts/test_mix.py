@@ -55,6 +55,7 @@ def test_the_noise_goes_on_the_named_parts_only():
         (dict(expert_actions=("catcher.wrist",)), "MixConfig.expert_actions"),
         (dict(off=("gravity",)), "MixConfig.off: 'gravity' is not"),
         (dict(episodes=0), "MixConfig.episodes must be >= 1"),
+        (dict(action_noise=-0.1), r"MixConfig.action_noise must be in \[0, 1\], got -0.1"),
     ],
 )
 def test_bad_settings_are_named(bad, match):
@@ -92,3 +93,19 @@ def test_a_thrower_from_another_checkpoint_acts_for_the_thrower(tmp_path):
         doubled["hit"],
         doubled["failures"],
     )
+
+
+def test_action_noise_is_the_envs_and_reaches_the_commands():
+    cfg = MixConfig(action_noise=0.05, **SMALL)
+    assert cfg.env_config().randomization.action_noise_std == 0.05
+    assert MixConfig(**SMALL).env_config().randomization.action_noise_std == 0.002  # the checkpoint's
+    env = HandoverEnv(cfg.env_config(), seed=3)
+    env.reset(seed=3)
+    hold = env.hold_action()
+    idx = env.indices["catcher"]
+    w = env.cfg.action_filter[1]
+    ctrl = np.stack([env.actions_to_ctrl(hold) for _ in range(4000)])[100:, :, idx.actuators[idx.arm]]
+    # The arm's commands low-pass the noisy still action: cmd = w a + (1 - w) cmd_prev, so their
+    # stationary spread is 0.05 sqrt(w / (2 - w)), scaled by the arm's control range.
+    expected = 0.05 * np.sqrt(w / (2.0 - w)) * idx.ctrl_hi[idx.arm]
+    np.testing.assert_allclose(ctrl.std(axis=0).mean(axis=0), expected, rtol=0.15)

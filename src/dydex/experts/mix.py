@@ -68,6 +68,9 @@ class MixConfig:
     """RandomizationConfig.feature_noise ("step", "frame"); None: the checkpoint's."""
     action_filter: tuple[float, float] | None = None
     """EnvConfig.action_filter (thrower, catcher); None: the checkpoint's."""
+    action_noise: float | None = None
+    """RandomizationConfig.action_noise_std, the Gaussian noise on every normalised action (the
+    students' and the experts'; 0.02 is MAPPO's exploration at sigma 0.02); None: the checkpoint's."""
     out: Path | None = None
     """Where to write the result (JSON); None: print only."""
 
@@ -82,6 +85,8 @@ class MixConfig:
         for term in self.off:
             if term != "obs_noise" and term not in _SWITCHES:
                 raise ValueError(f"MixConfig.off: {term!r} is not 'obs_noise' or one of {_SWITCHES}")
+        if self.action_noise is not None and not 0.0 <= self.action_noise <= 1.0:
+            raise ValueError(f"MixConfig.action_noise must be in [0, 1], got {self.action_noise}")
         for name in ("episodes", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"MixConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -98,6 +103,8 @@ class MixConfig:
             changes["obs_noise_std"] = 0.0
         if self.feature_noise is not None:
             changes["feature_noise"] = self.feature_noise
+        if self.action_noise is not None:
+            changes["action_noise_std"] = self.action_noise
         rand = dataclasses.replace(cfg.randomization, obs_noise_parts=tuple(self.noise_parts), **changes)
         env = {} if self.action_filter is None else {"action_filter": tuple(self.action_filter)}
         return dataclasses.replace(cfg, randomization=rand, **env)
