@@ -85,12 +85,16 @@ class PipelineConfig:
             num_envs=48,
             rounds=20,
             action_filter=(0.5, 0.5),
+            checkpoint_action_filter=(0.5, 0.35),
         )
     )
     """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble),
     on the training objects and their larger copies (2 envs each). Its thrower's arm commands pass
     the 0.5 filter the catcher's do: the observation noise shakes a memoryless thrower's commands,
-    and the filter took its success with the privileged catcher from 74.5 to 90.7 % (docs/results.md)."""
+    and the filter took its success with the privileged catcher from 74.5 to 90.7 % (docs/results.md).
+    The pair then acts with the catcher's filter at 0.35 (`checkpoint_action_filter`): chosen on
+    seed 11 (92.8 against 89.6 % on the training objects, 82.9 against 82.6 % on the unseen ones)
+    and measured on the evaluation seeds at 92.4 / 80.8 % against 90.4 / 79.8 %."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20

@@ -114,6 +114,13 @@ def test_an_action_filter_replaces_the_teachers_in_the_students_env_and_config(t
     assert teacher_filter != (0.4, 0.6)
     assert d.env.cfg.action_filter == (0.4, 0.6)
     assert tuple(d.config["env"]["action_filter"]) == (0.4, 0.6)
+    # The checkpoint may name another filter to act under: the env of the distillation is unchanged.
+    acting = {**filtered, "out": tmp_path / "acting", "checkpoint_action_filter": (0.4, 0.3)}
+    d = Distiller(DistillConfig(**acting))
+    assert d.env.cfg.action_filter == (0.4, 0.6)
+    assert tuple(d.config["env"]["action_filter"]) == (0.4, 0.3)
+    with pytest.raises(ValueError, match=r"DistillConfig.checkpoint_action_filter must be two weights"):
+        DistillConfig(checkpoint_action_filter=(0.5, 1.5))
 
 
 def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():

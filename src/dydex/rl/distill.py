@@ -75,6 +75,12 @@ class DistillConfig:
     """EnvConfig.action_filter (thrower, catcher) of the student's env, and so of its checkpoint;
     None: the teacher's. Measured: a 0.5 filter on the thrower's arm commands takes the ensemble's
     students from 75.0 to 80.1 % before any retraining (docs/results.md)."""
+    checkpoint_action_filter: tuple[float, float] | None = None
+    """EnvConfig.action_filter written into the student's checkpoint (config.json), the env it is
+    evaluated, exported, shown and taught in, where that differs from the one it was distilled
+    under (None: the same). Measured: the ensemble's student distilled under (0.5, 0.5) and run
+    under (0.5, 0.35) succeeds in 92.4 / 80.8 % against 90.4 / 79.8 %, while the same student
+    distilled under (0.5, 0.35) lost on the unseen objects (docs/results.md)."""
     time_budget_s: float = 0.0
     """Stop after the round that passes this many seconds (0: no limit)."""
     torch_threads: int = 1
@@ -95,13 +101,12 @@ class DistillConfig:
             )
         if self.time_budget_s < 0:
             raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
-        if self.action_filter is not None and (
-            len(self.action_filter) != 2 or not all(0.0 < w <= 1.0 for w in self.action_filter)
-        ):
-            raise ValueError(
-                "DistillConfig.action_filter must be two weights (thrower, catcher) in (0, 1], "
-                f"got {self.action_filter}"
-            )
+        for name in ("action_filter", "checkpoint_action_filter"):
+            weights = getattr(self, name)
+            if weights is not None and (len(weights) != 2 or not all(0.0 < w <= 1.0 for w in weights)):
+                raise ValueError(
+                    f"DistillConfig.{name} must be two weights (thrower, catcher) in (0, 1], got {weights}"
+                )
 
 
 def round_schedule(optimizer: torch.optim.Optimizer, lr: float, lr_final: float, steps: int):
@@ -368,6 +373,8 @@ class Distiller(DAgger):
         }
         config = copy.deepcopy(self.teacher_config)
         config["env"] = to_jsonable(self.env.cfg)
+        if cfg.checkpoint_action_filter is not None:
+            config["env"]["action_filter"] = list(cfg.checkpoint_action_filter)
         config["distill"] = to_jsonable(cfg)
         config["profile"] = f"dagger from {cfg.teacher}"
         self.config = config
