@@ -109,10 +109,18 @@ class PipelineConfig:
     mappo_iterations: int = 20000
     """Most MAPPO iterations (the time budget usually ends the stage first)."""
     rgb: DistillConfig = field(
-        default_factory=lambda: DistillConfig(rounds=12, objects="train_sized", num_envs=48)
+        default_factory=lambda: DistillConfig(
+            rounds=12,
+            objects="train_sized",
+            num_envs=48,
+            action_filter=(0.5, 0.5),
+            checkpoint_action_filter=(0.5, 0.35),
+        )
     )
     """The RGB distillation (its `teacher` is OUT/<rgb_teacher>, its `out` OUT/rgb), on the objects
-    the ensemble's student learned on."""
+    the ensemble's student learned on, under the filter the ensemble's student was distilled under
+    and acting, as it does, with the catcher's at 0.35 (seed 1, 20 per object: 83.9 / 74.4 %
+    against 83.3 / 73.3 % at 0.5, docs/results.md)."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
