@@ -12,12 +12,14 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 OUT/prior_seed<k>; the training objects: OUT/prior_train_seed<k>)
     ensemble    `dydex distill --feature-source geometric --teacher OUT/prior --teacher-ensemble
                 OUT/prior_seed<k> ... OUT/prior_train_seed<k> ... --objects train_sized
-                --action-filter 0.5 0.5`: one geometric pair from the priors' mean actions, by
-                DAgger, its thrower's arm commands filtered as the catcher's
+                --action-filter 0.5 0.5 --checkpoint-action-filter 0.5 0.35`: one geometric pair
+                from the priors' mean actions, by DAgger, its thrower's arm commands filtered as the
+                catcher's, acting with the catcher's filter at 0.35
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
-    rgb         `dydex distill --teacher <rgb_teacher>`: the RGB student by DAgger from the
-                geometric pair (the ensemble's by default)
+    rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.5
+                --checkpoint-action-filter 0.5 0.35`: the RGB student by DAgger from the geometric
+                pair (the ensemble's by default), acting under its teacher's filters
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
