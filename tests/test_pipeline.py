@@ -68,7 +68,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     run = load_run_config(tmp_path / "mappo")
     assert run.init_from == tmp_path / "prior" / "checkpoint.pt"
     assert run.algo.human_policy == tmp_path / "pi_star" / "policy.pt" and run.algo.lambda_reg == 0.2
-    assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.5)
+    assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.35)
     assert mappo_config(cfg, tmp_path / "mappo").env.num_envs == 4
     record = json.loads((tmp_path / "pipeline.json").read_text())
     assert set(record) == {"pi_star", "prior", "ensemble", "mappo"} and all(

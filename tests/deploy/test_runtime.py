@@ -134,6 +134,8 @@ def test_the_default_run_config_is_read_not_assumed(exports):
     [
         dict(thrower_history=3),  # the thrower sees q_t, q_{t-1}, q_{t-2}
         dict(averaged=("thrower.q", "thrower.f", "catcher.p_target", "catcher.tau_f")),  # running averages
+        # the last filtered arm command, the catcher's expert acting through its filter
+        dict(command_obs=("thrower", "catcher"), action_filter=(0.5, 0.35), invert_filter=("catcher",)),
     ],
 )
 def test_an_observation_with_memory_gets_the_envs_values(tmp_path, memory):
@@ -169,7 +171,12 @@ def test_an_observation_with_memory_gets_the_envs_values(tmp_path, memory):
         np.testing.assert_allclose(cmd.arm_velocity["thrower"], ctrl, atol=1e-4)
     # The runtime's frames are the readings it was given, newest first; its averages are the env's.
     q = env.layout.obs["thrower"]
-    if "thrower_history" in memory:
+    if "command_obs" in memory:
+        for a in AGENTS:
+            np.testing.assert_allclose(
+                rt.arm_filter[a], env.layout.obs[a].read(obs[a][0], "arm_cmd"), atol=1e-4
+            )
+    elif "thrower_history" in memory:
         assert q.size("q_prev") == 26
         np.testing.assert_allclose(rt.q_frames["thrower"].reshape(-1), q.read(obs["thrower"][0], "q_prev"))
     else:

@@ -122,6 +122,40 @@ def test_the_catcher_reacts_to_a_slow_lob_once_it_is_clear_of_the_thrower():
     env.close()
 
 
+def test_arriving_early_plans_as_for_the_object_that_much_further_along_its_arc():
+    """With `arrive_early` x the intercept is the on-time one for the object x seconds later on the
+    same parabola: the same meeting point and velocity there, x less time to it."""
+    env = HandoverEnv(EnvConfig(num_envs=2, objects="cube"), seed=0)
+    env.reset(seed=0)
+    state = PrivilegedState.from_env(env)
+    x, g = 0.05, np.array([0.0, 0.0, -9.81])
+    early = ScriptedCatcher(env, ScriptedCatcherConfig(arrive_early=x))
+    on_time = ScriptedCatcher(env, ScriptedCatcherConfig(arrive_early=0.0))
+    plain = ScriptedCatcher(env, ScriptedCatcherConfig(arrive_early=0.0))  # for the object where it is
+    for c in (early, on_time, plain):
+        c.act(state)  # episode step 0: the ready pose
+    toward = early.p_ready - state.palm_pos["thrower"]
+    toward[:, 2] = 0.0
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+    p = state.palm_pos["thrower"] + 0.1 * toward + np.array([0.0, 0.0, 0.15])
+    v = 0.8 * toward + np.array([0.0, 0.0, 1.5])
+    free = {"thrower": np.zeros(2, bool), "catcher": np.zeros(2, bool)}
+    later = dataclasses.replace(state, p_obj=p + v * x + 0.5 * g * x**2, v_obj=v + g * x, contact=free)
+    now = dataclasses.replace(state, p_obj=p, v_obj=v, contact=free)
+    for c, seen in ((early, now), (on_time, later), (plain, now)):
+        for step in (1, 2):  # two steps without contact: thrown
+            c.act(dataclasses.replace(seen, episode_step=np.full(2, step)))
+    step3 = np.full(2, 3)
+    a_early = early.act(dataclasses.replace(now, episode_step=step3))
+    a_on_time = on_time.act(dataclasses.replace(later, episode_step=step3))
+    np.testing.assert_array_equal(early.phase, [INTERCEPT, INTERCEPT])
+    a_plain = plain.act(dataclasses.replace(now, episode_step=step3))
+    assert np.abs(a_plain[:, :7] - a_early[:, :7]).max() > 1e-3  # arriving early moves the arm sooner
+    np.testing.assert_allclose(a_early, a_on_time, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(early.predicted, on_time.predicted, rtol=0, atol=1e-9)
+    env.close()
+
+
 def test_catcher_config_validation():
     with pytest.raises(ValueError, match="ScriptedCatcherConfig.brake_time"):
         ScriptedCatcherConfig(brake_time=0.0)
@@ -131,6 +165,8 @@ def test_catcher_config_validation():
         ScriptedCatcherConfig(release_steps=0)
     with pytest.raises(ValueError, match="ScriptedCatcherConfig.grip"):
         ScriptedCatcherConfig(grip=(1.0, 1.0))
+    with pytest.raises(ValueError, match="ScriptedCatcherConfig.arrive_early"):
+        ScriptedCatcherConfig(arrive_early=-0.01)
     with pytest.raises(ValueError, match="ScriptedCatcherConfig.landing"):
         ScriptedCatcherConfig(landing=(0.0,))
 

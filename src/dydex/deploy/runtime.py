@@ -25,7 +25,7 @@ import numpy as np
 from dydex.deploy import safety as S
 from dydex.deploy.manifest import Manifest, read_manifest
 
-OBS_PARTS = ("q", "p_target", "f", "tau_f", "q_prev") + tuple(
+OBS_PARTS = ("q", "p_target", "f", "tau_f", "q_prev", "arm_cmd") + tuple(
     f"{p}_avg" for p in ("q", "p_target", "f", "tau_f")
 )
 """Observation parts the runtime knows how to fill (`envs.layout`)."""
@@ -257,6 +257,7 @@ class Runtime:
                 "p_target": p_target,
                 "f": self.history[0],
                 "tau_f": self.history.reshape(-1),
+                "arm_cmd": self.arm_filter[a],  # the last command sent, normalised (EnvConfig.command_obs)
             }
             if a in self.q_frames:
                 values["q_prev"] = self.q_frames[a].reshape(-1)

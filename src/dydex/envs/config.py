@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from dydex.envs.features import FEATURE_SOURCES, is_import_path
+from dydex.envs.layout import AGENTS
 from dydex.envs.rewards import RewardConfig
 
 MAX_OBJECT_RADIUS = 0.25
@@ -150,6 +151,11 @@ class EnvConfig:
     """Observation parts ("agent.part", e.g. "thrower.p_target", "catcher.tau_f") whose running
     average over the episode's observed values is appended to that agent's observation as
     "<part>_avg" (`envs.averages`); empty: none (the paper's Eq. 2-3)."""
+    command_obs: tuple[str, ...] = ()
+    """Agents whose observation ends in "arm_cmd": the arm command the env applied on the previous
+    step, after `action_filter` (normalised; zeros at a reset), without noise or bias: the
+    controller's own value, which a filtered agent's next command acts through. Empty: none (the
+    paper's Eq. 2-3)."""
     average_weight: float = 0.1
     """w of the running averages, m_t = w o_t + (1 - w) m_{t-1}: in (0, 1]."""
     target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
@@ -208,6 +214,10 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
         if not 0.0 < self.average_weight <= 1.0:
             raise ValueError(f"EnvConfig.average_weight must be in (0, 1], got {self.average_weight}")
+        if set(self.command_obs) - set(AGENTS) or len(set(self.command_obs)) < len(self.command_obs):
+            raise ValueError(
+                f"EnvConfig.command_obs must be agents among {AGENTS}, each once, got {self.command_obs}"
+            )
         for name in ("thrower_history", "catcher_history"):
             if not 1 <= getattr(self, name) <= 16:
                 raise ValueError(f"EnvConfig.{name} must be in [1, 16], got {getattr(self, name)}")

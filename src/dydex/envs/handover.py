@@ -273,20 +273,17 @@ class HandoverEnv(BatchedMARLEnv):
 
     def _get_observations(self) -> dict[str, np.ndarray]:
         """Observations (Eq. 2-3), parts in `layout.obs` order, with the episode's bias and noise."""
-        n = self.num_envs
+        own = {
+            "thrower": {"f": self.history[:, 0]},
+            "catcher": {"tau_f": self.history.reshape(self.num_envs, -1)},
+        }
         obs = {
-            "thrower": self.layout.obs["thrower"].join(
-                {"q": self.joint_pos("thrower"), "p_target": self.target, "f": self.history[:, 0]}
-                | self.joint_history.parts("thrower")
-            ),
-            "catcher": self.layout.obs["catcher"].join(
-                {
-                    "q": self.joint_pos("catcher"),
-                    "p_target": self.target,
-                    "tau_f": self.history.reshape(n, -1),
-                }
-                | self.joint_history.parts("catcher")
-            ),
+            a: self.layout.obs[a].join(
+                {"q": self.joint_pos(a), "p_target": self.target, "arm_cmd": self.arm_command[a]}
+                | own[a]
+                | self.joint_history.parts(a)
+            )
+            for a in AGENTS
         }
         return self.obs_noise.apply(obs, self.obs_bias, self.rng)
 
@@ -364,10 +361,8 @@ class HandoverEnv(BatchedMARLEnv):
             a = np.clip(a + self.action_bias[agent], -1.0, 1.0)
             idx = self.indices[agent]
             w = self.cfg.action_filter[AGENTS.index(agent)]
-            if w < 1.0:
-                self.arm_command[agent] = w * a[:, idx.arm] + (1.0 - w) * self.arm_command[agent]
-                a = a.copy()
-                a[:, idx.arm] = self.arm_command[agent]
+            self.arm_command[agent] = w * a[:, idx.arm] + (1.0 - w) * self.arm_command[agent]
+            a[:, idx.arm] = self.arm_command[agent]
             lo, hi = idx.ctrl_lo, idx.ctrl_hi
             value = np.empty_like(a)
             value[:, idx.arm] = a[:, idx.arm] * hi[idx.arm]

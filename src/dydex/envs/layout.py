@@ -171,12 +171,14 @@ def make_layout(
     thrower_history: int = 1,
     catcher_history: int = 1,
     averaged: Sequence[str] = (),
+    command: Sequence[str] = (),
 ) -> EnvLayout:
     """The layouts for observed joint counts per agent (`RobotSpec`'s 7 arm + 6 actuated hand joints),
-    the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
-    observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
-    q_catch in the catcher's (`catcher_history`, the same), then the running averages of the
-    `averaged` parts ("agent.part": "<part>_avg", same size). Ints apply to both agents."""
+        the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
+        observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
+        q_catch in the catcher's (`catcher_history`, the same), then the running averages of the
+        `averaged` parts ("agent.part": "<part>_avg", same size), then for the agents in `command` their
+    last filtered arm command ("arm_cmd", one per arm joint). Ints apply to both agents."""
     q = joints if isinstance(joints, Mapping) else dict.fromkeys(AGENTS, int(joints))
     n_arm = arm if isinstance(arm, Mapping) else dict.fromkeys(AGENTS, int(arm))
     if history < 1:
@@ -204,6 +206,10 @@ def make_layout(
         avg[agent] = avg.get(agent, ()) + (part,)
     for a, names in avg.items():
         parts[a] += [(f"{p}_avg", dict(parts[a])[p]) for p in names]
+    for a in command:
+        if a not in parts:
+            raise ValueError(f"make_layout: command agents must be among {AGENTS}, got {a!r}")
+        parts[a].append(("arm_cmd", n_arm[a]))
     obs = {a: Layout(p) for a, p in parts.items()}
     state = Layout(
         [
@@ -237,6 +243,7 @@ def layout_for(cfg: Any, robot: Any = None) -> EnvLayout:
         "thrower_history": cfg.thrower_history,
         "catcher_history": cfg.catcher_history,
         "averaged": tuple(getattr(cfg, "averaged", ())),
+        "command": tuple(getattr(cfg, "command_obs", ())),
     }
     if robot is None:
         return make_layout(history=cfg.history, **frames)

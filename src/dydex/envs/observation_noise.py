@@ -31,6 +31,8 @@ class ObservationNoise:
         self.frames = np.zeros_like(history)
         self.mask: dict[str, np.ndarray] | None = None
         """Per agent, 1 on the entries that get noise (`obs_noise_parts`; None: all)."""
+        self.clean = {a: layout.obs[a]["arm_cmd"] for a in AGENTS if "arm_cmd" in layout.obs[a]}
+        """Per agent, the part that is never noised nor biased: its own last arm command."""
         if cfg.obs_noise_parts:
             self.mask = {a: np.zeros(layout.obs[a].dim) for a in AGENTS}
             for name in cfg.obs_noise_parts:
@@ -60,10 +62,13 @@ class ObservationNoise:
         n = self.frames.shape[0]
         frame_noise = {"thrower": self.frames[:, 0], "catcher": self.frames.reshape(n, -1)}
         for a in AGENTS:
+            kept = obs[a][:, self.clean[a]].copy() if a in self.clean else None
             obs[a] = obs[a] + bias[a]
             if self.std > 0:
                 draw = rng.normal(0.0, self.std, obs[a].shape)
                 if self.per_frame:
                     draw[:, self.features[a]] = frame_noise[a]
                 obs[a] = obs[a] + (draw if self.mask is None else draw * self.mask[a])
+            if kept is not None:
+                obs[a][:, self.clean[a]] = kept
         return obs

@@ -7,7 +7,8 @@ teacher, never a policy. Per control step, for every env:
 2. intercept: predict where the object's centre crosses the catch height z_c on the way down,
        z(t) = z_0 + v_z t - g t^2 / 2 = z_c  (the later root),
    and re-plan a minimum-jerk (quintic) palm path from the palm's *measured* position, velocity
-   and the previous plan's acceleration to the point under the crossing at that moment, arriving
+   and the previous plan's acceleration to the point under the crossing, arriving `arrive_early`
+   before the object (the arm filter's lag) and never planned over less than `min_plan_time`,
    with a fraction of the object's velocity there (`give`): the hand moves with the object, so the
    impact is cushioned instead of bounced;
 3. grip: the fingers close `close_lead` seconds before the predicted contact, or at contact;
@@ -62,8 +63,10 @@ class ScriptedCatcherConfig:
     grip: tuple[float, float, float, float, float, float] | None = None
     """Hand joint targets after the grip closes, radians (thumb yaw, thumb pitch, index, middle,
     ring, little); None: the thrower's grasp targets (`assets.robot.grip_targets`)."""
-    min_plan_time: float = 0.02
-    """The intercept is never planned over less than this (avoids a singular quintic)."""
+    min_plan_time: float = 0.1
+    """The intercept is never planned over less than this: the last steps before the meeting ask for
+    a gentle approach, not a jump. Measured (docs/experts.md), a catcher student distilled from the
+    catcher with 0.1 caught 94.2 / 93.3 % of the experts' throws against 89.6 / 88.0 % with 0.02."""
     position_gain: float = 8.0
     """k_p, 1/s: pull of the commanded palm velocity toward the plan's position."""
     orientation_gain: float = 8.0
@@ -80,12 +83,24 @@ class ScriptedCatcherConfig:
     hops on the palm during the swing loses contact for a step or two)."""
     release_clearance: float = 0.03
     """Metres: ... and its centre is this much farther from the thrower's palm than when held."""
+    arrive_early: float = 0.07
+    """Seconds: the intercept plans to reach the meeting point this long before the object does.
+    Under the env's arm filter (`EnvConfig.action_filter`) the palm follows its commands late;
+    arriving early makes up for it. Measured (docs/experts.md, seed 11): under the pair's (0.5,
+    0.35) filter the experts caught 89.1 % on time and 97.5 % with 0.07 (0: on time)."""
     max_reach: float = 0.3
     """The palm's goal stays within this distance of its ready position (never chase the object
     into the thrower's hand)."""
 
     def __post_init__(self) -> None:
-        for name in ("close_lead", "brake_travel", "position_gain", "orientation_gain", "nullspace_gain"):
+        for name in (
+            "close_lead",
+            "brake_travel",
+            "position_gain",
+            "orientation_gain",
+            "nullspace_gain",
+            "arrive_early",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"ScriptedCatcherConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.release_steps < 1:
@@ -282,7 +297,7 @@ class ScriptedCatcher:
         palm_goal = self.p_ready[rows] + reach * np.minimum(1.0, cfg.max_reach / np.maximum(far, 1e-9))
         palm_vel = v_meet * np.asarray(cfg.give)
         palm_vel[unreachable] = 0.0  # back to the ready pose at rest
-        T = np.maximum(t, cfg.min_plan_time)
+        T = np.maximum(t - cfg.arrive_early, cfg.min_plan_time)
         coeffs = quintic(
             pos[rows], vel[rows], self.acc[rows], palm_goal, palm_vel, np.zeros_like(palm_vel), T
         )

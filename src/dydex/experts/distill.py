@@ -80,10 +80,12 @@ class ExpertDistillConfig:
     feature_noise: str = "step"
     """RandomizationConfig.feature_noise of the distillation env (and of the checkpoint's env):
     "step", the paper's table read literally (the default), or "frame" (docs/results.md)."""
-    action_filter: tuple[float, float] = (1.0, 0.5)
+    action_filter: tuple[float, float] = (1.0, 0.35)
     """EnvConfig.action_filter of the distillation env (and of the checkpoint's env). The catcher's
-    0.5 smooths the observation noise out of its student's arm commands: measured with the scripted
-    thrower, randomisation on, its student caught 92 % with it and 37-58 % without (docs/results.md)."""
+    filter smooths the observation noise out of its student's arm commands: measured with the
+    scripted thrower, randomisation on, its student caught 92 % with 0.5 and 37-58 % without; at
+    0.35, with the catcher arriving early (`ScriptedCatcherConfig.arrive_early`), 94.0 / 95.8 %
+    (docs/results.md)."""
     thrower_history: int = 4
     """EnvConfig.thrower_history of the distillation env (and of the checkpoint's env): frames of
     q_throw in the thrower's observation (1: the paper's Eq. 2). Measured with the privileged
@@ -94,6 +96,13 @@ class ExpertDistillConfig:
     """EnvConfig.catcher_history of the distillation env (and of the checkpoint's env): frames of
     q_catch in the catcher's observation (1: the paper's Eq. 3). Measured with the scripted thrower
     (docs/results.md): 4 frames did not help the catcher's student (78.2 % against 83.3 %)."""
+    command_obs: tuple[str, ...] = ()
+    """EnvConfig.command_obs of the distillation env (and of the checkpoint's env): the agents that
+    observe their last filtered arm command."""
+    invert_filter: tuple[str, ...] = ()
+    """Agents whose expert acts through the env's arm filter (`experts.pair.through_filter`): it
+    moves as without the filter, and its labels are the commands that make it so (their student
+    needs `command_obs` to tell them)."""
     averaged: tuple[str, ...] = ()
     """EnvConfig.averaged of the distillation env (and of the checkpoint's env): observation parts
     whose running average the students also see ("thrower.p_target", ...)."""
@@ -179,6 +188,7 @@ class ExpertDistillConfig:
             thrower_history=self.thrower_history,
             catcher_history=self.catcher_history,
             averaged=self.averaged,
+            command_obs=self.command_obs,
             randomization=RandomizationConfig(enabled=self.randomization, feature_noise=self.feature_noise),
         )
 
@@ -193,7 +203,9 @@ class ExpertDistiller(DAgger):
         torch.manual_seed(cfg.seed)
         self.env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
         self.env.reset(seed=cfg.seed)
-        self.pair = ExpertPair(self.env, cfg.seed, thrower=cfg.thrower, catcher=cfg.catcher)
+        self.pair = ExpertPair(
+            self.env, cfg.seed, thrower=cfg.thrower, catcher=cfg.catcher, invert_filter=cfg.invert_filter
+        )
         self.takeover = np.zeros(cfg.num_envs, dtype=bool)
         """Per env, whether the thrower's student takes over after this episode's release."""
         algo = MAPPOConfig(hidden=cfg.hidden, init_std=cfg.init_std, lambda_reg=0.0)
@@ -249,8 +261,12 @@ class ExpertDistiller(DAgger):
 
     def labels(self) -> dict[str, np.ndarray]:
         state = PrivilegedState.from_env(self.env)
-        self._executed = self.pair.thrower.act(state)
-        return {"thrower": self.pair.thrower.scripted.label.copy(), "catcher": self.pair.catcher.act(state)}
+        p = self.pair
+        self._executed = p.command("thrower", p.thrower.act(state))
+        return {
+            "thrower": p.command("thrower", p.thrower.scripted.label.copy()),
+            "catcher": p.command("catcher", p.catcher.act(state)),
+        }
 
     def teacher_actions(self, labels: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {"thrower": self._executed, "catcher": labels["catcher"]}

@@ -68,6 +68,9 @@ class MixConfig:
     """RandomizationConfig.feature_noise ("step", "frame"); None: the checkpoint's."""
     action_filter: tuple[float, float] | None = None
     """EnvConfig.action_filter (thrower, catcher); None: the checkpoint's."""
+    invert_filter: tuple[str, ...] = ()
+    """Agents whose expert acts through the env's arm filter (`experts.pair.through_filter`): it
+    moves as without the filter."""
     action_noise: float | None = None
     """RandomizationConfig.action_noise_std, the Gaussian noise on every normalised action (the
     students' and the experts'; 0.02 is MAPPO's exploration at sigma 0.02); None: the checkpoint's."""
@@ -130,7 +133,7 @@ def run_mix(cfg: MixConfig) -> dict:
     members = [_pair(c, env, AGENTS) for c in cfg.ensemble]
     # The experts act (and keep their episode state) only where one of their actions is used.
     use_experts = "expert" in (cfg.thrower, cfg.catcher) or bool(cfg.expert_actions)
-    experts = ExpertPair(env, seed=cfg.seed) if use_experts else None
+    experts = ExpertPair(env, seed=cfg.seed, invert_filter=cfg.invert_filter) if use_experts else None
     obs = env.reset(seed=cfg.seed)
     per_env = -(-cfg.episodes // cfg.num_envs)
     finished = np.zeros(env.num_envs, dtype=int)
@@ -140,6 +143,7 @@ def run_mix(cfg: MixConfig) -> dict:
         if experts is not None:
             state = PrivilegedState.from_env(env)
             expert = {"thrower": experts.thrower.act(state), "catcher": experts.catcher.act(state)}
+            expert = {a: experts.command(a, v) for a, v in expert.items()}
         actions, _ = students.act(env, obs)
         if throwers is not None:
             actions["thrower"] = throwers.act(env, obs)[0]["thrower"]
