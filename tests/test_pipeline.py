@@ -19,7 +19,7 @@ def _cfg(out) -> PipelineConfig:
     thrower = ScriptedThrowerConfig(rehearsals=1)
     return PipelineConfig(
         out=out,
-        stages=("pi_star", "prior", "ensemble", "mappo"),
+        stages=("pi_star", "prior", "ensemble", "catcher", "mappo"),
         pi_star=BCDaggerConfig(**small, thrower=thrower),
         prior=ExpertDistillConfig(**small, thrower=thrower),
         prior_seeds=2,
@@ -33,6 +33,7 @@ def _cfg(out) -> PipelineConfig:
             epochs=1,
             minibatch_size=8,
         ),  # fmt: skip
+        catcher=ExpertDistillConfig(**small, thrower=thrower, agents=("catcher",), action_filter=(0.5, 0.35)),
         mappo_num_envs=4,
         mappo_iterations=2,
         mappo_critic_warmup=1,
@@ -49,8 +50,9 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     )
     cfg = _cfg(tmp_path)
     report = pipeline(cfg)
-    assert [line.split(":")[0] for line in report.splitlines()] == ["pi_star", "prior", "ensemble", "mappo"]
-    for stage in ("pi_star", "prior", "ensemble", "mappo"):
+    stages = ["pi_star", "prior", "ensemble", "catcher", "mappo"]
+    assert [line.split(":")[0] for line in report.splitlines()] == stages
+    for stage in stages:
         assert (tmp_path / stage / "DONE").is_file()
     # Two priors on seeds 0 and 1; the ensemble's student learned from both.
     seeds = [
@@ -63,6 +65,16 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
         str(tmp_path / "prior_seed1")
     ]
     assert ens["feature_source"] == "geometric"
+    # The catcher stage kept the ensemble's thrower and learned its catcher from the expert on its throws.
+    cat = json.loads((tmp_path / "catcher" / "config.json").read_text())["distill"]
+    assert cat["init_from"] == str(tmp_path / "ensemble" / "checkpoint.pt")
+    assert cat["agents"] == ["catcher"] and cat["student_only"] == ["thrower"]
+    import torch
+
+    ens_ckpt = torch.load(tmp_path / "ensemble" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+    cat_ckpt = torch.load(tmp_path / "catcher" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+    actor = [k for k in ens_ckpt if k.startswith("actor.")]
+    assert actor and all(torch.equal(ens_ckpt[k], cat_ckpt[k]) for k in actor)
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
     # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
     run = load_run_config(tmp_path / "mappo")
@@ -71,7 +83,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.35)
     assert mappo_config(cfg, tmp_path / "mappo").env.num_envs == 4
     record = json.loads((tmp_path / "pipeline.json").read_text())
-    assert set(record) == {"pi_star", "prior", "ensemble", "mappo"} and all(
+    assert set(record) == set(stages) and all(
         v["seconds"] > 0 for v in record.values()
     )
     again = pipeline(cfg)

@@ -15,15 +15,18 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 --action-filter 0.5 0.5 --checkpoint-action-filter 0.5 0.35`: one geometric pair
                 from the priors' mean actions, by DAgger, its thrower's arm commands filtered as the
                 catcher's, acting with the catcher's filter at 0.35
+    catcher     `dydex experts distill --agents catcher --student-only thrower --init-from
+                OUT/ensemble/checkpoint.pt --objects train_sized --action-filter 0.5 0.35`: the
+                ensemble's catcher again from the privileged catcher, on its own thrower's throws
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
-    rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.5
+    rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.35
                 --checkpoint-action-filter 0.5 0.35`: the RGB student by DAgger from the geometric
-                pair (the ensemble's by default), acting under its teacher's filters
+                pair (the catcher stage's by default), under its teacher's filters
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
-The shipped policies are the ensemble's student (`checkpoints/mappo_cpu_geometric`) and its
+The shipped policies are the catcher stage's pair (`checkpoints/mappo_cpu_geometric`) and its
 RGB student (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
 15 points of success, and their mean action is better than any of them (docs/results.md).
 MAPPO from the prior lost its successes within a few hundred iterations in every run measured,
@@ -46,8 +49,10 @@ from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.distill import DistillConfig
 from dydex.serialize import write_json
 
-STAGES = ("pi_star", "prior", "ensemble", "mappo", "rgb", "eval")
-DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "rgb", "eval")
+STAGES = ("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "eval")
+DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "catcher", "rgb", "eval")
+PAIRS = ("prior", "ensemble", "catcher", "mappo")
+"""The stages whose output is a geometric pair."""
 
 
 @dataclass
@@ -58,10 +63,10 @@ class PipelineConfig:
     """Folder of every stage's output (`OUT/<stage>`) and of pipeline.json."""
     stages: tuple[str, ...] = DEFAULT_STAGES
     """Stages to run, in order (a stage needs the earlier ones' outputs): any of `STAGES`."""
-    rgb_teacher: str = "ensemble"
-    """The geometric pair the RGB student learns from: "prior", "ensemble" or "mappo"."""
-    geometric: str = "ensemble"
-    """The geometric pair the eval stage measures (the shipped one): "prior", "ensemble" or "mappo"."""
+    rgb_teacher: str = "catcher"
+    """The geometric pair the RGB student learns from: one of `PAIRS`."""
+    geometric: str = "catcher"
+    """The geometric pair the eval stage measures (the shipped one): one of `PAIRS`."""
     seed: int = 0
     """Seed of every stage."""
     pi_star: BCDaggerConfig = field(default_factory=BCDaggerConfig)
@@ -97,6 +102,15 @@ class PipelineConfig:
     The pair then acts with the catcher's filter at 0.35 (`checkpoint_action_filter`): chosen on
     seed 11 (92.8 against 89.6 % on the training objects, 82.9 against 82.6 % on the unseen ones)
     and measured on the evaluation seeds at 92.4 / 80.8 % against 90.4 / 79.8 %."""
+    catcher: ExpertDistillConfig = field(
+        default_factory=lambda: ExpertDistillConfig(
+            agents=("catcher",), objects="train_sized", action_filter=(0.5, 0.35)
+        )
+    )
+    """The ensemble's catcher distilled again from the privileged catcher, on the throws of the
+    ensemble's own thrower, which it keeps (`student_only`; `init_from` OUT/ensemble, `out`
+    OUT/catcher), in the env the pair acts in. The priors' catchers only ever saw the experts'
+    throws. Measured (seed 11, docs/results.md): 96.3 / 83.1 % against the ensemble's 92.8 / 82.9 %."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20
@@ -115,14 +129,13 @@ class PipelineConfig:
             rounds=12,
             objects="train_sized",
             num_envs=48,
-            action_filter=(0.5, 0.5),
+            action_filter=(0.5, 0.35),
             checkpoint_action_filter=(0.5, 0.35),
         )
     )
     """The RGB distillation (its `teacher` is OUT/<rgb_teacher>, its `out` OUT/rgb), on the objects
-    the ensemble's student learned on, under the filter the ensemble's student was distilled under
-    and acting, as it does, with the catcher's at 0.35 (seed 1, 20 per object: 83.9 / 74.4 %
-    against 83.3 / 73.3 % at 0.5, docs/results.md)."""
+    the geometric pair learned on, under the filters its teacher acts and was last distilled under
+    (the catcher stage's (0.5, 0.35))."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -130,11 +143,8 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         for name in ("rgb_teacher", "geometric"):
-            if getattr(self, name) not in ("prior", "ensemble", "mappo"):
-                raise ValueError(
-                    f"PipelineConfig.{name} must be 'prior', 'ensemble' or 'mappo', "
-                    f"got {getattr(self, name)!r}"
-                )
+            if getattr(self, name) not in PAIRS:
+                raise ValueError(f"PipelineConfig.{name} must be one of {PAIRS}, got {getattr(self, name)!r}")
         if self.prior_seeds < 1:
             raise ValueError(f"PipelineConfig.prior_seeds must be >= 1, got {self.prior_seeds}")
         if not self.prior_objects or len(set(self.prior_objects)) != len(self.prior_objects):
@@ -200,6 +210,15 @@ def stage_ensemble(cfg: PipelineConfig, out: Path) -> None:
         dataclasses.replace(
             cfg.ensemble, teacher=first, teacher_ensemble=tuple(others), out=out, seed=cfg.seed
         )
+    )
+
+
+def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.experts.distill import distill_experts
+
+    init = cfg.out / "ensemble" / "checkpoint.pt"
+    distill_experts(
+        dataclasses.replace(cfg.catcher, student_only=("thrower",), init_from=init, out=out, seed=cfg.seed)
     )
 
 
@@ -286,6 +305,7 @@ RUNNERS = {
     "pi_star": stage_pi_star,
     "prior": stage_prior,
     "ensemble": stage_ensemble,
+    "catcher": stage_catcher,
     "mappo": stage_mappo,
     "rgb": stage_rgb,
     "eval": stage_eval,
