@@ -66,8 +66,10 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     ]
     assert ens["feature_source"] == "geometric"
     # The catcher stage kept the ensemble's thrower and learned its catcher from the expert on its throws.
+    first = json.loads((tmp_path / "catcher_pass1" / "config.json").read_text())["distill"]
+    assert first["init_from"] == str(tmp_path / "ensemble" / "checkpoint.pt")
     cat = json.loads((tmp_path / "catcher" / "config.json").read_text())["distill"]
-    assert cat["init_from"] == str(tmp_path / "ensemble" / "checkpoint.pt")
+    assert cat["init_from"] == str(tmp_path / "catcher_pass1" / "checkpoint.pt")
     assert cat["agents"] == ["catcher"] and cat["student_only"] == ["thrower"]
     import torch
 
@@ -83,9 +85,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.35)
     assert mappo_config(cfg, tmp_path / "mappo").env.num_envs == 4
     record = json.loads((tmp_path / "pipeline.json").read_text())
-    assert set(record) == set(stages) and all(
-        v["seconds"] > 0 for v in record.values()
-    )
+    assert set(record) == set(stages) and all(v["seconds"] > 0 for v in record.values())
     again = pipeline(cfg)
     assert all("skipped" in line for line in again.splitlines())
 

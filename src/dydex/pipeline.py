@@ -17,7 +17,8 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 catcher's, acting with the catcher's filter at 0.35
     catcher     `dydex experts distill --agents catcher --student-only thrower --init-from
                 OUT/ensemble/checkpoint.pt --objects train_sized --action-filter 0.5 0.35`: the
-                ensemble's catcher again from the privileged catcher, on its own thrower's throws
+                ensemble's catcher again from the privileged catcher, on its own thrower's throws,
+                then once more from that (`catcher_passes`; OUT/catcher_pass1, OUT/catcher)
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.35
@@ -111,6 +112,10 @@ class PipelineConfig:
     ensemble's own thrower, which it keeps (`student_only`; `init_from` OUT/ensemble, `out`
     OUT/catcher), in the env the pair acts in. The priors' catchers only ever saw the experts'
     throws. Measured (seed 11, docs/results.md): 96.3 / 83.1 % against the ensemble's 92.8 / 82.9 %."""
+    catcher_passes: int = 2
+    """Runs of the catcher stage, each from the one before (`init_from`; the first from the
+    ensemble), in OUT/catcher_pass<k> and the last in OUT/catcher. Measured (seed 11): a second
+    pass 95.4 / 88.0 % against the first's 96.3 / 83.1 %."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20
@@ -145,6 +150,8 @@ class PipelineConfig:
         for name in ("rgb_teacher", "geometric"):
             if getattr(self, name) not in PAIRS:
                 raise ValueError(f"PipelineConfig.{name} must be one of {PAIRS}, got {getattr(self, name)!r}")
+        if self.catcher_passes < 1:
+            raise ValueError(f"PipelineConfig.catcher_passes must be >= 1, got {self.catcher_passes}")
         if self.prior_seeds < 1:
             raise ValueError(f"PipelineConfig.prior_seeds must be >= 1, got {self.prior_seeds}")
         if not self.prior_objects or len(set(self.prior_objects)) != len(self.prior_objects):
@@ -216,10 +223,19 @@ def stage_ensemble(cfg: PipelineConfig, out: Path) -> None:
 def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
 
-    init = cfg.out / "ensemble" / "checkpoint.pt"
-    distill_experts(
-        dataclasses.replace(cfg.catcher, student_only=("thrower",), init_from=init, out=out, seed=cfg.seed)
-    )
+    init = cfg.out / "ensemble"
+    for k in range(1, cfg.catcher_passes + 1):
+        run = out if k == cfg.catcher_passes else cfg.out / f"catcher_pass{k}"
+        distill_experts(
+            dataclasses.replace(
+                cfg.catcher,
+                student_only=("thrower",),
+                init_from=init / "checkpoint.pt",
+                out=run,
+                seed=cfg.seed,
+            )
+        )
+        init = run
 
 
 def mappo_config(cfg: PipelineConfig, out: Path):
