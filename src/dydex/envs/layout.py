@@ -174,11 +174,11 @@ def make_layout(
     command: Sequence[str] = (),
 ) -> EnvLayout:
     """The layouts for observed joint counts per agent (`RobotSpec`'s 7 arm + 6 actuated hand joints),
-        the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
-        observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
-        q_catch in the catcher's (`catcher_history`, the same), then the running averages of the
-        `averaged` parts ("agent.part": "<part>_avg", same size), then for the agents in `command` their
-    last filtered arm command ("arm_cmd", one per arm joint). Ints apply to both agents."""
+    the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
+    observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
+    q_catch in the catcher's (`catcher_history`, the same), then the running averages of the
+    `averaged` parts ("agent.part": "<part>_avg", same size), then for the agents in `command`
+    their last filtered arm command ("arm_cmd", one per arm joint). Ints apply to both agents."""
     q = joints if isinstance(joints, Mapping) else dict.fromkeys(AGENTS, int(joints))
     n_arm = arm if isinstance(arm, Mapping) else dict.fromkeys(AGENTS, int(arm))
     if history < 1:

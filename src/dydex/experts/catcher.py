@@ -65,7 +65,7 @@ class ScriptedCatcherConfig:
     ring, little); None: the thrower's grasp targets (`assets.robot.grip_targets`)."""
     min_plan_time: float = 0.1
     """The intercept is never planned over less than this: the last steps before the meeting ask for
-    a gentle approach, not a jump. Measured (docs/experts.md), a catcher student distilled from the
+    a gentle approach, not a jump. Measured (docs/results.md), a catcher student distilled from the
     catcher with 0.1 caught 94.2 / 93.3 % of the experts' throws against 89.6 / 88.0 % with 0.02."""
     position_gain: float = 8.0
     """k_p, 1/s: pull of the commanded palm velocity toward the plan's position."""
