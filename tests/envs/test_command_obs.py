@@ -7,6 +7,8 @@ import pytest
 from dydex.envs import EnvConfig, HandoverEnv
 from dydex.envs.config import RandomizationConfig
 from dydex.envs.layout import DEFAULT_LAYOUT, make_layout
+from dydex.experts.distill import ExpertDistillConfig
+from dydex.experts.mix import MixConfig
 from dydex.experts.pair import through_filter
 
 W = (0.5, 0.35)
@@ -32,6 +34,10 @@ def test_layout_ends_the_named_agents_observation_in_its_arm_command():
         EnvConfig(command_obs=("pilot",))
     with pytest.raises(ValueError, match="each once"):
         EnvConfig(command_obs=("catcher", "catcher"))
+    with pytest.raises(ValueError, match=r"ExpertDistillConfig.invert_filter must be agents among"):
+        ExpertDistillConfig(invert_filter=("pilot",))
+    with pytest.raises(ValueError, match=r"MixConfig.invert_filter must be agents among"):
+        MixConfig(invert_filter=("pilot",))
 
 
 def test_the_part_is_the_filtered_command_without_noise_and_zero_after_a_reset():

@@ -165,6 +165,10 @@ class ExpertDistillConfig:
             )
         if self.student_only and self.init_from is None:
             raise ValueError("ExpertDistillConfig.student_only needs init_from (the students' networks)")
+        if set(self.invert_filter) - set(AGENTS):
+            raise ValueError(
+                f"ExpertDistillConfig.invert_filter must be agents among {AGENTS}, got {self.invert_filter}"
+            )
         if self.init_from is not None and not Path(self.init_from).is_file():
             raise ValueError(f"ExpertDistillConfig.init_from: no such checkpoint file {self.init_from}")
         if not 0.0 <= self.follow_through <= 1.0:

@@ -81,6 +81,10 @@ class MixConfig:
         for name in AGENTS:
             if getattr(self, name) not in ROLES:
                 raise ValueError(f"MixConfig.{name} must be one of {ROLES}, got {getattr(self, name)!r}")
+        if set(self.invert_filter) - set(AGENTS):
+            raise ValueError(
+                f"MixConfig.invert_filter must be agents among {AGENTS}, got {self.invert_filter}"
+            )
         for part in self.expert_actions:
             agent, _, piece = part.partition(".")
             if agent not in AGENTS or piece not in ("arm", "hand"):
