@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
 from dydex.demos.scripted import ScriptedThrowerConfig
 from dydex.experts.distill import ExpertDistillConfig
-from dydex.pipeline import PipelineConfig, mappo_config, pipeline, prior_runs
+from dydex.pipeline import PipelineConfig, mappo_config, pipeline, prior_runs, rgb_teachers
 from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.config import load_run_config
 from dydex.rl.distill import DistillConfig
@@ -65,18 +66,27 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
         str(tmp_path / "prior_seed1")
     ]
     assert ens["feature_source"] == "geometric"
-    # The catcher stage kept the ensemble's thrower and learned its catcher from the expert on its throws.
-    first = json.loads((tmp_path / "catcher_pass1" / "config.json").read_text())["distill"]
-    assert first["init_from"] == str(tmp_path / "ensemble" / "checkpoint.pt")
-    cat = json.loads((tmp_path / "catcher" / "config.json").read_text())["distill"]
-    assert cat["init_from"] == str(tmp_path / "catcher_pass1" / "checkpoint.pt")
-    assert cat["agents"] == ["catcher"] and cat["student_only"] == ["thrower"]
+    # The catcher stage's passes kept the ensemble's thrower and learned their catcher from the
+    # expert on its throws, each from the one before; the stage's pair is their merge.
+    passes = [tmp_path / f"catcher_pass{k}" for k in (1, 2, 3)]
+    runs = [json.loads((p / "config.json").read_text())["distill"] for p in passes]
+    assert [r["init_from"] for r in runs] == [
+        str(p / "checkpoint.pt") for p in (tmp_path / "ensemble", *passes[:2])
+    ]
+    assert [r["seed"] for r in runs] == [0, 0, 1]
+    assert all(r["agents"] == ["catcher"] and r["student_only"] == ["thrower"] for r in runs)
+    merged = json.loads((tmp_path / "catcher" / "config.json").read_text())
+    assert merged["merge"]["members"] == [str(p / "checkpoint.pt") for p in passes]
+    # The RGB student would learn from the passes' mean action, starting from the first's network.
+    assert rgb_teachers(cfg) == (passes[0], tuple(passes[1:]))
+    assert rgb_teachers(dataclasses.replace(cfg, rgb_teacher="ensemble")) == (tmp_path / "ensemble", ())
     import torch
 
     ens_ckpt = torch.load(tmp_path / "ensemble" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
-    cat_ckpt = torch.load(tmp_path / "catcher" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
     actor = [k for k in ens_ckpt if k.startswith("actor.")]
-    assert actor and all(torch.equal(ens_ckpt[k], cat_ckpt[k]) for k in actor)
+    for p in passes:
+        pass_ckpt = torch.load(p / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+        assert actor and all(torch.equal(ens_ckpt[k], pass_ckpt[k]) for k in actor)
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
     # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
     run = load_run_config(tmp_path / "mappo")
@@ -103,6 +113,8 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, prior_objects=("train", "train"))
     with pytest.raises(ValueError, match="PipelineConfig.prior_objects"):
         PipelineConfig(out=tmp_path, prior_objects=())
+    with pytest.raises(ValueError, match="PipelineConfig.catcher_seeds"):
+        PipelineConfig(out=tmp_path, catcher_seeds=())
 
 
 def test_unknown_stage_is_refused(tmp_path):

@@ -18,12 +18,14 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     catcher     `dydex experts distill --agents catcher --student-only thrower --init-from
                 OUT/ensemble/checkpoint.pt --objects train_sized --action-filter 0.5 0.35`: the
                 ensemble's catcher again from the privileged catcher, on its own thrower's throws,
-                then once more from that (`catcher_passes`; OUT/catcher_pass1, OUT/catcher)
+                then twice more, each from the one before (`catcher_seeds`; OUT/catcher_pass<k>),
+                and `dydex merge` of the three passes: one pair acting with their mean action
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.35
                 --checkpoint-action-filter 0.5 0.35`: the RGB student by DAgger from the geometric
-                pair (the catcher stage's by default), under its teacher's filters
+                pair (the catcher stage's by default: `--teacher` its first pass, `--teacher-ensemble`
+                the others), under its teacher's filters
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
@@ -112,10 +114,12 @@ class PipelineConfig:
     ensemble's own thrower, which it keeps (`student_only`; `init_from` OUT/ensemble, `out`
     OUT/catcher), in the env the pair acts in. The priors' catchers only ever saw the experts'
     throws. Measured (seed 11, docs/results.md): 96.3 / 83.1 % against the ensemble's 92.8 / 82.9 %."""
-    catcher_passes: int = 2
-    """Runs of the catcher stage, each from the one before (`init_from`; the first from the
-    ensemble), in OUT/catcher_pass<k> and the last in OUT/catcher. Measured (seed 11): a second
-    pass 95.4 / 88.0 % against the first's 96.3 / 83.1 %."""
+    catcher_seeds: tuple[int, ...] = (0, 0, 1)
+    """The catcher stage's passes, by their seeds (added to `seed`), each from the one before
+    (`init_from`; the first from the ensemble), in OUT/catcher_pass<k>. OUT/catcher is their merge
+    (`dydex merge`: one network that acts with their mean action), or the one pass's pair.
+    Measured (seed 11, docs/results.md): the three passes alone 96.3 / 83.1, 95.4 / 88.0 and
+    95.6 / 80.3 %, their mean action 97.2 / 87.3 %."""
     mappo_time_budget_s: float = 3600.0
     """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
     mappo_critic_warmup: int = 20
@@ -150,8 +154,10 @@ class PipelineConfig:
         for name in ("rgb_teacher", "geometric"):
             if getattr(self, name) not in PAIRS:
                 raise ValueError(f"PipelineConfig.{name} must be one of {PAIRS}, got {getattr(self, name)!r}")
-        if self.catcher_passes < 1:
-            raise ValueError(f"PipelineConfig.catcher_passes must be >= 1, got {self.catcher_passes}")
+        if not self.catcher_seeds or min(self.catcher_seeds) < 0:
+            raise ValueError(
+                f"PipelineConfig.catcher_seeds must be one or more seeds >= 0, got {self.catcher_seeds}"
+            )
         if self.prior_seeds < 1:
             raise ValueError(f"PipelineConfig.prior_seeds must be >= 1, got {self.prior_seeds}")
         if not self.prior_objects or len(set(self.prior_objects)) != len(self.prior_objects):
@@ -222,20 +228,30 @@ def stage_ensemble(cfg: PipelineConfig, out: Path) -> None:
 
 def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
+    from dydex.policies.ensemble import MergeConfig, merge
 
+    passes = catcher_runs(cfg)
     init = cfg.out / "ensemble"
-    for k in range(1, cfg.catcher_passes + 1):
-        run = out if k == cfg.catcher_passes else cfg.out / f"catcher_pass{k}"
+    for run, seed in zip(passes, cfg.catcher_seeds, strict=True):
         distill_experts(
             dataclasses.replace(
                 cfg.catcher,
                 student_only=("thrower",),
                 init_from=init / "checkpoint.pt",
                 out=run,
-                seed=cfg.seed,
+                seed=cfg.seed + seed,
             )
         )
         init = run
+    if len(passes) > 1:
+        merge(MergeConfig(checkpoints=tuple(passes), out=out))
+
+
+def catcher_runs(cfg: PipelineConfig) -> list[Path]:
+    """The catcher passes' run directories: OUT/catcher itself for one pass, else OUT/catcher_pass<k>."""
+    if len(cfg.catcher_seeds) == 1:
+        return [cfg.out / "catcher"]
+    return [cfg.out / f"catcher_pass{k}" for k in range(1, len(cfg.catcher_seeds) + 1)]
 
 
 def mappo_config(cfg: PipelineConfig, out: Path):
@@ -288,7 +304,19 @@ def stage_mappo(cfg: PipelineConfig, out: Path) -> None:
 def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
     from dydex.rl.distill import distill
 
-    distill(dataclasses.replace(cfg.rgb, teacher=cfg.out / cfg.rgb_teacher, out=out, seed=cfg.seed))
+    teacher, others = rgb_teachers(cfg)
+    distill(dataclasses.replace(cfg.rgb, teacher=teacher, teacher_ensemble=others, out=out, seed=cfg.seed))
+
+
+def rgb_teachers(cfg: PipelineConfig) -> tuple[Path, tuple[Path, ...]]:
+    """The RGB stage's teacher and teacher ensemble: OUT/<rgb_teacher>, or, where that is a merge
+    (`dydex merge`), its members, so that the student starts from a member's network (its width)
+    and learns their mean action, which is the merge's."""
+    from dydex.eval.evaluate import run_config
+
+    teacher = cfg.out / cfg.rgb_teacher
+    members = [Path(m).parent for m in run_config(teacher).get("merge", {}).get("members", ())]
+    return (members[0], tuple(members[1:])) if members else (teacher, ())
 
 
 def stage_eval(cfg: PipelineConfig, out: Path) -> None:

@@ -1,0 +1,139 @@
+"""`dydex merge`: several checkpoints of one architecture as one checkpoint that acts with the
+mean of their actions, exactly.
+
+    dydex merge --checkpoints runs/cat11 runs/cat10 runs/cat12 --out runs/merged
+
+Students distilled apart (other seeds, other passes) make errors that differ, and their mean
+action is better than any of them (docs/results.md). The mean of K MLPs on one input is itself an
+MLP: their hidden layers side by side (the first layer's weights stacked, the inner ones
+block-diagonal), the last layer's weights concatenated and divided by K. Each member's input
+normaliser is folded into its first layer against the first member's, which the merged network
+keeps; the critics' value normalisers likewise into their last layer. So `dydex eval`, `export`,
+`distill --teacher` and `train --init-from` read the merged checkpoint as any other, with hidden
+widths K times the members' (`algo.hidden` of its config.json, which records the members under
+`merge`). It equals the members' mean wherever no member's normalised input passes its clip (±10
+standard deviations).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from dydex.runs import atomic_save
+from dydex.serialize import write_json
+
+__all__ = ["MergeConfig", "merge", "merge_agent"]
+
+
+@dataclass
+class MergeConfig:
+    """Merge checkpoints into one that acts with their mean action (module doc)."""
+
+    checkpoints: tuple[Path, ...] = ()
+    """Two or more checkpoints (`checkpoint.pt` or its run directory) of one algorithm, network
+    and observation layout; the first one's config.json (its env) is the merged checkpoint's."""
+    out: Path = Path("runs/merged")
+    """Output run directory: checkpoint.pt and config.json."""
+
+    def __post_init__(self) -> None:
+        if len(self.checkpoints) < 2:
+            raise ValueError(f"MergeConfig.checkpoints: give two or more, got {len(self.checkpoints)}")
+
+
+def _std(state: dict, prefix: str) -> torch.Tensor:
+    return torch.sqrt(state[f"{prefix}.var"] + 1e-8)
+
+
+def _linear_keys(state: dict, net: str) -> list[str]:
+    """The `net`'s linear layers in order (their weight keys' prefixes)."""
+    layers = sorted(int(k.split(".")[-2]) for k in state if k.startswith(f"{net}.") and k.endswith(".weight"))
+    return [f"{net}.{i}" for i in layers]
+
+
+def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -> dict:
+    """One network's merged weights. Member k reads its normaliser's input, which is the first
+    member's normalised input z times s_0 / s_k plus (m_0 - m_k) / s_k; its output is scaled by
+    out_scale[k] and the sum shifted by out_shift."""
+    first = members[0]
+    s0, m0 = _std(first, norm), first[f"{norm}.mean"]
+    layers = _linear_keys(first, net)
+    merged = {}
+    for i, layer in enumerate(layers):
+        weights = [m[f"{layer}.weight"].double() for m in members]
+        biases = [m[f"{layer}.bias"].double() for m in members]
+        if i == 0:
+            scale = [s0 / _std(m, norm) for m in members]
+            shift = [(m0 - m[f"{norm}.mean"]) / _std(m, norm) for m in members]
+            w = torch.cat([wk * a for wk, a in zip(weights, scale, strict=True)], dim=0)
+            b = torch.cat([bk + wk @ c for wk, bk, c in zip(weights, biases, shift, strict=True)])
+            if len(layers) == 1:
+                raise ValueError(f"merge: {net} has no hidden layer")
+        elif i < len(layers) - 1:
+            w, b = torch.block_diag(*weights), torch.cat(biases)
+        else:
+            w = torch.cat([wk * g for wk, g in zip(weights, out_scale, strict=True)], dim=1)
+            b = sum(bk * g for bk, g in zip(biases, out_scale, strict=True)) + out_shift
+        merged[f"{layer}.weight"] = w.to(first[f"{layer}.weight"].dtype)
+        merged[f"{layer}.bias"] = b.to(first[f"{layer}.bias"].dtype)
+    return merged
+
+
+def merge_agent(members: list[dict]) -> dict:
+    """One agent's state dict (actor and critic, as `rl.mappo` saves them) from its members'."""
+    k = len(members)
+    first = members[0]
+    keys = set(first)
+    for i, m in enumerate(members[1:], start=1):
+        if set(m) != keys or any(m[n].shape != first[n].shape for n in keys):
+            raise ValueError(f"merge: member {i} has another network than member 0")
+    state = copy.deepcopy(first)
+    state.update(_merge_net(members, "actor.net", "actor.obs_norm", [1.0 / k] * k, 0.0))
+    state["actor.log_std"] = torch.stack([m["actor.log_std"] for m in members]).mean(0)
+    if "critic.net.0.weight" in first:
+        # Values in return units: mean_k (s_k v_k + m_k); the merged critic's normalised value is
+        # that less m_0, over s_0.
+        v0, vm0 = _std(first, "critic.value_norm"), first["critic.value_norm.mean"]
+        scale = [(_std(m, "critic.value_norm") / (k * v0)).double() for m in members]
+        shift = (sum(m["critic.value_norm.mean"] for m in members) / k - vm0).double() / v0
+        state.update(_merge_net(members, "critic.net", "critic.state_norm", scale, shift))
+    return state
+
+
+def merge(cfg: MergeConfig) -> Path:
+    """Write the merged checkpoint; return its run directory."""
+    from dydex.checkpoints import load, require_keys
+    from dydex.envs.layout import layout_for
+    from dydex.eval.evaluate import checkpoint_file, run_config, run_env_config
+
+    files = [checkpoint_file(Path(c)) for c in cfg.checkpoints]
+    configs = [run_config(f) for f in files]
+    first = configs[0]
+    layout = layout_for(run_env_config(files[0])).spans()
+    for f, c in zip(files[1:], configs[1:], strict=True):
+        for what, theirs, ours in (
+            ("algorithm", c["algo"]["algo"], first["algo"]["algo"]),
+            ("hidden", c["algo"]["hidden"], first["algo"]["hidden"]),
+            ("observations", layout_for(run_env_config(f)).spans(), layout),
+        ):
+            if theirs != ours:
+                raise ValueError(f"MergeConfig.checkpoints: {f} has {what} {theirs}, {files[0]} {ours}")
+    blobs = [load(f) for f in files]
+    for f, b in zip(files, blobs, strict=True):
+        require_keys(b, ("agents",), f)
+    agents = {a: merge_agent([b["agents"][a] for b in blobs]) for a in blobs[0]["agents"]}
+    config = copy.deepcopy(first)
+    config["algo"]["hidden"] = [len(files) * h for h in first["algo"]["hidden"]]
+    config["merge"] = {"members": [str(f) for f in files], "member_hidden": first["algo"]["hidden"]}
+    config["profile"] = f"mean action of {len(files)} checkpoints"
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    blob = {"agents": agents} | ({"algorithm": blobs[0]["algorithm"]} if "algorithm" in blobs[0] else {})
+    atomic_save(blob, out / "checkpoint.pt")
+    write_json(out / "config.json", config)
+    print(json.dumps({"out": str(out), "members": [str(f) for f in files]}))
+    return out

@@ -1,0 +1,97 @@
+"""`dydex merge`: the merged network acts with its members' mean action and values, with each
+member's own normalisers; the merged checkpoint loads and acts like any other; bad input is named."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dydex import cli
+from dydex.envs.handover import HandoverEnv
+from dydex.eval.evaluate import PolicyPair, run_config, run_env_config
+from dydex.policies.ensemble import MergeConfig, merge, merge_agent
+from dydex.rl.config import MAPPOConfig
+from dydex.rl.mappo import Agent, AgentSpec
+
+GEOMETRIC = Path(__file__).parents[2] / "checkpoints" / "mappo_cpu_geometric"
+SPEC = AgentSpec("catcher", obs_dim=7, act_dim=3, state_dim=9)
+
+
+def _member(seed: int, hidden=(8, 6)) -> Agent:
+    """A small agent with random weights and normalisers of its own (other means and variances)."""
+    torch.manual_seed(seed)
+    agent = Agent(SPEC, MAPPOConfig(hidden=hidden))
+    for p in agent.parameters():
+        p.data.normal_(0.0, 0.5)
+    for norm in (agent.actor.obs_norm, agent.critic.state_norm, agent.critic.value_norm):
+        norm.mean.normal_(0.0, 1.0)
+        norm.var.uniform_(0.2, 3.0)
+    return agent
+
+
+def test_merged_agent_is_the_members_mean_action_and_value():
+    members = [_member(s) for s in range(3)]
+    merged = Agent(SPEC, MAPPOConfig(hidden=(24, 18)))
+    merged.load_state_dict(merge_agent([m.state_dict() for m in members]))
+    # Inputs around the members' statistics: no member's normalised input reaches its clip.
+    obs, state = torch.randn(64, SPEC.obs_dim), torch.randn(64, SPEC.state_dim)
+    with torch.no_grad():
+        mean_action = torch.stack([m.actor(obs) for m in members]).mean(0)
+        mean_value = torch.stack([m.critic.value(state) for m in members]).mean(0)
+        assert torch.allclose(merged.actor(obs), mean_action, atol=1e-5)
+        assert torch.allclose(merged.critic.value(state), mean_value, atol=1e-5)
+    # The members' actions differ, so the check is not of one member against itself.
+    assert (members[0].actor(obs) - members[1].actor(obs)).abs().max() > 0.1
+    # sigma: the members' mean log sigma.
+    expected = torch.stack([m.actor.log_std for m in members]).mean(0)
+    assert torch.allclose(merged.actor.log_std, expected)
+
+
+def test_members_of_other_networks_are_refused():
+    with pytest.raises(ValueError, match="member 1 has another network"):
+        merge_agent([_member(0).state_dict(), _member(1, hidden=(8, 6, 4)).state_dict()])
+    with pytest.raises(ValueError, match="MergeConfig.checkpoints: give two or more, got 1"):
+        MergeConfig(checkpoints=(GEOMETRIC,))
+
+
+def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
+    # Two members that act differently: the committed pair, and a copy with its catcher's last
+    # layer perturbed.
+    other = tmp_path / "other"
+    shutil.copytree(GEOMETRIC, other)
+    blob = torch.load(other / "checkpoint.pt", weights_only=False)
+    torch.manual_seed(0)
+    last = blob["agents"]["catcher"]["actor.net.6.weight"]
+    last += 0.05 * torch.randn_like(last)
+    torch.save(blob, other / "checkpoint.pt")
+    cli.main(["merge", "--checkpoints", str(GEOMETRIC), str(other), "--out", str(tmp_path / "merged")])
+    merged = tmp_path / "merged"
+    hidden = run_config(GEOMETRIC)["algo"]["hidden"]
+    assert run_config(merged)["algo"]["hidden"] == [2 * h for h in hidden]
+    assert run_config(merged)["merge"]["member_hidden"] == hidden
+
+    env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=0)
+    obs = env.reset(seed=0)
+    pairs = [PolicyPair(p, env) for p in (GEOMETRIC, other, merged)]
+    for _ in range(20):
+        (a, b, m) = (p.act(env, obs)[0] for p in pairs)
+        for agent in m:
+            np.testing.assert_allclose(m[agent], (a[agent] + b[agent]) / 2, atol=1e-5)
+        assert np.abs(a["catcher"] - b["catcher"]).max() > 1e-3
+        obs, *_ = env.step(m)
+    env.close()
+
+
+def test_members_with_other_observations_are_named(tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(GEOMETRIC, other)
+    config = run_config(other)
+    config["env"]["thrower_history"] = 1
+    (other / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has observations"):
+        merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "merged"))
