@@ -90,6 +90,10 @@ def test_warm_start_of_chosen_agents_only(tmp_path):
         assert "TrainConfig.init_agents must be among" in str(e)
     else:
         raise AssertionError("an unknown agent name was accepted")
+    # A checkpoint of other network sizes (a merge is K times wider) is named, not a torch error.
+    wider = dataclasses.replace(tiny(tmp_path).algo, hidden=(64, 64))
+    with pytest.raises(ValueError, match=r"init_from: its thrower's actor.net.0.weight is \(32, "):
+        Trainer(tiny(tmp_path, iterations=0, run_name="wide", init_from=ckpt, algo=wider))
 
 
 def test_curriculum_episodes_are_left_out_of_the_rates(tmp_path):

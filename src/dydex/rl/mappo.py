@@ -407,6 +407,13 @@ class MAPPO:
             )
         for name, agent in self.agents.items():
             if not names or name in names:
+                ours = agent.state_dict()
+                for key, value in agents[name].items():
+                    if key in ours and ours[key].shape != value.shape:
+                        raise ValueError(
+                            f"TrainConfig.init_from: its {name}'s {key} is {tuple(value.shape)}, this run's "
+                            f"{tuple(ours[key].shape)}: give the run its network sizes (--algo.hidden)"
+                        )
                 agent.load_state_dict(agents[name])
                 if self.cfg.warm_start_std > 0:
                     with torch.no_grad():
