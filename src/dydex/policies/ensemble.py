@@ -9,10 +9,10 @@ MLP: their hidden layers side by side (the first layer's weights stacked, the in
 block-diagonal), the last layer's weights concatenated and divided by K. Each member's input
 normaliser is folded into its first layer against the first member's, which the merged network
 keeps; the critics' value normalisers likewise into their last layer. So `dydex eval`, `export`,
-`distill --teacher` and `train --init-from` read the merged checkpoint as any other, with hidden
-widths K times the members' (`algo.hidden` of its config.json, which records the members under
-`merge`). It equals the members' mean wherever no member's normalised input passes its clip (±10
-standard deviations).
+`deploy` and `distill --teacher` read the merged checkpoint as any other, and `train --init-from`
+with `--algo.hidden` its widths: K times the members' (`algo.hidden` of its config.json, which
+records the members under `merge`). It equals the members' mean wherever no member's normalised
+input passes its clip (±10 standard deviations).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ class MergeConfig:
 
 
 def _std(state: dict, prefix: str) -> torch.Tensor:
+    """A normaliser's sigma, as `RunningNorm` computes it (its eps 1e-8)."""
     return torch.sqrt(state[f"{prefix}.var"] + 1e-8)
 
 
