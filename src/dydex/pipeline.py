@@ -111,8 +111,8 @@ class PipelineConfig:
         )
     )
     """The ensemble's catcher distilled again from the privileged catcher, on the throws of the
-    ensemble's own thrower, which it keeps (`student_only`; `init_from` OUT/ensemble, `out`
-    OUT/catcher), in the env the pair acts in. The priors' catchers only ever saw the experts'
+    ensemble's own thrower, which it keeps (`student_only`; `init_from` OUT/ensemble, `out` the
+    passes of `catcher_seeds`), in the env the pair acts in. The priors' catchers only ever saw the experts'
     throws. Measured (seed 11, docs/results.md): 96.3 / 83.1 % against the ensemble's 92.8 / 82.9 %."""
     catcher_seeds: tuple[int, ...] = (0, 0, 1)
     """The catcher stage's passes, by their seeds (added to `seed`), each from the one before
