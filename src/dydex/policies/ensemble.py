@@ -4,15 +4,15 @@ mean of their actions, exactly.
     dydex merge --checkpoints runs/cat11 runs/cat10 runs/cat12 --out runs/merged
 
 Students distilled apart (other seeds, other passes) make errors that differ, and their mean
-action is better than any of them (docs/results.md). The mean of K MLPs on one input is itself an
-MLP: their hidden layers side by side (the first layer's weights stacked, the inner ones
-block-diagonal), the last layer's weights concatenated and divided by K. Each member's input
-normaliser is folded into its first layer against the first member's, which the merged network
-keeps; the critics' value normalisers likewise into their last layer. So `dydex eval`, `export`,
-`deploy` and `distill --teacher` read the merged checkpoint as any other, and `train --init-from`
-with `--algo.hidden` its widths: K times the members' (`algo.hidden` of its config.json, which
-records the members under `merge`). It equals the members' mean wherever no member's normalised
-input passes its clip (±10 standard deviations).
+action can be better than any of them (the catcher passes, docs/results.md). The mean of K MLPs
+on one input is itself an MLP: their hidden layers side by side (the first layer's weights
+stacked, the inner ones block-diagonal), the last layer's weights concatenated and divided by K.
+Each member's input normaliser is folded into its first layer against the first member's, which
+the merged network keeps; the critics' value normalisers likewise into their last layer. So
+`dydex eval`, `export`, `deploy` and `distill --teacher` read the merged checkpoint as any other,
+and `train --init-from` with `--algo.hidden` its widths: K times the members' (`algo.hidden` of
+its config.json, which records the members under `merge`). It equals the members' mean wherever
+no member's normalised input passes its clip (±10 standard deviations).
 """
 
 from __future__ import annotations
