@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from dydex.envs.features import FEATURE_SOURCES, is_import_path
-from dydex.envs.layout import AGENTS
+from dydex.envs.layout import check_agents
 from dydex.envs.rewards import RewardConfig
 
 MAX_OBJECT_RADIUS = 0.25
@@ -214,10 +214,7 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
         if not 0.0 < self.average_weight <= 1.0:
             raise ValueError(f"EnvConfig.average_weight must be in (0, 1], got {self.average_weight}")
-        if set(self.command_obs) - set(AGENTS) or len(set(self.command_obs)) < len(self.command_obs):
-            raise ValueError(
-                f"EnvConfig.command_obs must be agents among {AGENTS}, each once, got {self.command_obs}"
-            )
+        check_agents("EnvConfig.command_obs", self.command_obs)
         for name in ("thrower_history", "catcher_history"):
             if not 1 <= getattr(self, name) <= 16:
                 raise ValueError(f"EnvConfig.{name} must be in [1, 16], got {getattr(self, name)}")

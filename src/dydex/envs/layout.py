@@ -30,6 +30,14 @@ import numpy as np
 from dydex.envs.features import FEATURE_DIM
 
 AGENTS = ("thrower", "catcher")
+
+
+def check_agents(field: str, agents: Sequence[str]) -> None:
+    """A ValueError naming `field` unless `agents` are among `AGENTS`, each once."""
+    if set(agents) - set(AGENTS) or len(set(agents)) < len(agents):
+        raise ValueError(f"{field} must be agents among {AGENTS}, each once, got {tuple(agents)}")
+
+
 FEATURE_PART = {"thrower": "f", "catcher": "tau_f"}
 """Per agent, the name of the part of its observation that holds the visual features."""
 
@@ -206,9 +214,8 @@ def make_layout(
         avg[agent] = avg.get(agent, ()) + (part,)
     for a, names in avg.items():
         parts[a] += [(f"{p}_avg", dict(parts[a])[p]) for p in names]
+    check_agents("make_layout command", command)
     for a in command:
-        if a not in parts:
-            raise ValueError(f"make_layout: command agents must be among {AGENTS}, got {a!r}")
         parts[a].append(("arm_cmd", n_arm[a]))
     obs = {a: Layout(p) for a, p in parts.items()}
     state = Layout(

@@ -36,6 +36,7 @@ from dydex.demos.scripted import ScriptedThrowerConfig
 from dydex.demos.thrower_config import teacher_config
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.envs.layout import check_agents
 from dydex.envs.privileged import PrivilegedState
 from dydex.experts.catcher import ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
@@ -165,10 +166,7 @@ class ExpertDistillConfig:
             )
         if self.student_only and self.init_from is None:
             raise ValueError("ExpertDistillConfig.student_only needs init_from (the students' networks)")
-        if set(self.invert_filter) - set(AGENTS):
-            raise ValueError(
-                f"ExpertDistillConfig.invert_filter must be agents among {AGENTS}, got {self.invert_filter}"
-            )
+        check_agents("ExpertDistillConfig.invert_filter", self.invert_filter)
         if self.init_from is not None and not Path(self.init_from).is_file():
             raise ValueError(f"ExpertDistillConfig.init_from: no such checkpoint file {self.init_from}")
         if not 0.0 <= self.follow_through <= 1.0:

@@ -22,7 +22,7 @@ import numpy as np
 
 from dydex.envs.config import RandomizationConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
-from dydex.envs.layout import layout_for
+from dydex.envs.layout import check_agents, layout_for
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import PolicyPair, run_env_config
 from dydex.experts.pair import ExpertPair
@@ -81,10 +81,7 @@ class MixConfig:
         for name in AGENTS:
             if getattr(self, name) not in ROLES:
                 raise ValueError(f"MixConfig.{name} must be one of {ROLES}, got {getattr(self, name)!r}")
-        if set(self.invert_filter) - set(AGENTS):
-            raise ValueError(
-                f"MixConfig.invert_filter must be agents among {AGENTS}, got {self.invert_filter}"
-            )
+        check_agents("MixConfig.invert_filter", self.invert_filter)
         for part in self.expert_actions:
             agent, _, piece = part.partition(".")
             if agent not in AGENTS or piece not in ("arm", "hand"):

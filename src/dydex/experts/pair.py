@@ -6,6 +6,7 @@ import numpy as np
 
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.envs.layout import check_agents
 from dydex.envs.privileged import PrivilegedState
 from dydex.experts.catcher import ScriptedCatcher, ScriptedCatcherConfig
 
@@ -61,8 +62,7 @@ class ExpertPair:
         catcher: ScriptedCatcherConfig | None = None,
         invert_filter: tuple[str, ...] = (),
     ) -> None:
-        if set(invert_filter) - set(AGENTS):
-            raise ValueError(f"ExpertPair.invert_filter must be agents among {AGENTS}, got {invert_filter}")
+        check_agents("ExpertPair.invert_filter", invert_filter)
         self.thrower = ThrowerExpert(env, thrower, seed=seed)
         self.catcher = ScriptedCatcher(env, catcher)
         self.env = env

@@ -63,6 +63,8 @@ def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -
     first = members[0]
     s0, m0 = _std(first, norm), first[f"{norm}.mean"]
     layers = _linear_keys(first, net)
+    if len(layers) < 2:
+        raise ValueError(f"merge: {net} has no hidden layer")
     merged = {}
     for i, layer in enumerate(layers):
         weights = [m[f"{layer}.weight"].double() for m in members]
@@ -72,8 +74,6 @@ def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -
             shift = [(m0 - m[f"{norm}.mean"]) / _std(m, norm) for m in members]
             w = torch.cat([wk * a for wk, a in zip(weights, scale, strict=True)], dim=0)
             b = torch.cat([bk + wk @ c for wk, bk, c in zip(weights, biases, shift, strict=True)])
-            if len(layers) == 1:
-                raise ValueError(f"merge: {net} has no hidden layer")
         elif i < len(layers) - 1:
             w, b = torch.block_diag(*weights), torch.cat(biases)
         else:
