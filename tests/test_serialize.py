@@ -21,7 +21,7 @@ def test_train_config_round_trips_through_json():
             target_low=(0.4, 0.1, 1.2),
             randomization=RandomizationConfig(enabled=False),
         ),
-        algo=MAPPOConfig(hidden=(8, 8)),
+        algo=MAPPOConfig(hidden=(8, 8), agent_hidden={"thrower": (4, 2)}),
         log_dir=Path("somewhere"),
         init_agents=("thrower",),
     )
@@ -30,6 +30,7 @@ def test_train_config_round_trips_through_json():
     back = from_jsonable(TrainConfig, data)
     assert back == cfg
     assert isinstance(back.env.target_low, tuple) and isinstance(back.log_dir, Path)
+    assert back.algo.agent_hidden == {"thrower": (4, 2)} and back.algo.hidden_of("catcher") == (8, 8)
 
 
 def test_unknown_fields_are_refused_or_dropped():

@@ -82,6 +82,9 @@ def _value(tp: Any, value: Any, owner: str, strict: bool) -> Any:
         if args and len(args) == len(value):
             return tuple(_value(a, v, owner, strict) for a, v in zip(args, value, strict=True))
         return tuple(value)
+    if typing.get_origin(tp) is dict and isinstance(value, Mapping):
+        _, of = typing.get_args(tp)
+        return {k: _value(of, v, f"{owner}[{k!r}]", strict) for k, v in value.items()}
     if _is_path(tp):
         return None if value is None else Path(value)
     return value

@@ -52,6 +52,14 @@ def test_merged_agent_is_the_members_mean_action_and_value():
     assert torch.allclose(merged.actor.log_std, expected)
 
 
+def test_agent_widths_are_checked():
+    with pytest.raises(ValueError, match=r"MAPPOConfig.agent_hidden\['thrower'\] must be a non-empty"):
+        MAPPOConfig(agent_hidden={"thrower": (8, 0)})
+    assert (
+        Agent(SPEC, MAPPOConfig(hidden=(8, 6), agent_hidden={"catcher": (5,)})).actor.net[0].out_features == 5
+    )
+
+
 def test_members_of_other_networks_are_refused():
     with pytest.raises(ValueError, match="member 1 has another network"):
         merge_agent([_member(0).state_dict(), _member(1, hidden=(8, 6, 4)).state_dict()])
@@ -71,9 +79,15 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
     torch.save(blob, other / "checkpoint.pt")
     cli.main(["merge", "--checkpoints", str(GEOMETRIC), str(other), "--out", str(tmp_path / "merged")])
     merged = tmp_path / "merged"
-    hidden = run_config(GEOMETRIC)["algo"]["hidden"]
-    assert run_config(merged)["algo"]["hidden"] == [2 * h for h in hidden]
-    assert run_config(merged)["merge"]["member_hidden"] == hidden
+    # The thrower, which both members share exactly, is kept one member wide; the catcher is two.
+    own = MAPPOConfig(**{k: tuple(v) for k, v in run_config(GEOMETRIC)["algo"].items() if "hidden" in k})
+    config = run_config(merged)
+    assert config["merge"]["kept"] == ["thrower"]
+    assert config["algo"]["hidden"] == [2 * h for h in own.hidden]
+    assert config["algo"]["agent_hidden"] == {"thrower": list(own.hidden_of("thrower"))}
+    assert config["merge"]["member_hidden"]["catcher"] == list(own.hidden_of("catcher"))
+    thrower = torch.load(merged / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+    assert all(torch.equal(v, blob["agents"]["thrower"][k]) for k, v in thrower.items())
 
     env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=0)
     obs = env.reset(seed=0)

@@ -94,6 +94,25 @@ def test_warm_start_of_chosen_agents_only(tmp_path):
     wider = dataclasses.replace(tiny(tmp_path).algo, hidden=(64, 64))
     with pytest.raises(ValueError, match=r"init_from: its thrower's actor.net.0.weight is \(32, "):
         Trainer(tiny(tmp_path, iterations=0, run_name="wide", init_from=ckpt, algo=wider))
+    # With the catcher alone wider, the thrower's warm start is exact; an unknown agent is named.
+    mixed = dataclasses.replace(wider, hidden=(32, 32), agent_hidden={"catcher": (64, 64)})
+    warm = Trainer(
+        tiny(tmp_path, iterations=0, run_name="mixed", init_from=ckpt, algo=mixed, init_agents=("thrower",))
+    )
+    assert warm.algorithm.agents["catcher"].critic.net[0].out_features == 64
+    assert torch.equal(
+        warm.algorithm.agents["thrower"].actor.net[0].weight,
+        source.algorithm.agents["thrower"].actor.net[0].weight,
+    )
+    with pytest.raises(ValueError, match=r"MAPPOConfig.agent_hidden names \['pitcher'\]"):
+        Trainer(
+            tiny(
+                tmp_path,
+                iterations=0,
+                run_name="bad2",
+                algo=dataclasses.replace(wider, agent_hidden={"pitcher": (4,)}),
+            )
+        )
 
 
 def test_curriculum_episodes_are_left_out_of_the_rates(tmp_path):

@@ -66,7 +66,8 @@ def load_algorithm(checkpoint: Path, env: HandoverEnv):
     blob = load(file)
     require_keys(blob, ("agents",), file)
     name = blob.get("algorithm", run_cfg["algo"]["algo"])
-    cfg = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), algo=name, lambda_reg=0.0)
+    sizes = {a: tuple(h) for a, h in run_cfg["algo"].get("agent_hidden", {}).items()}
+    cfg = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), agent_hidden=sizes, algo=name, lambda_reg=0.0)
     view = learning_env(name, env)
     algorithm = make_algorithm(name, view, cfg)
     if set(blob["agents"]) != set(view.possible_agents):

@@ -8,11 +8,13 @@ action can be better than any of them (the catcher passes, docs/results.md). The
 on one input is itself an MLP: their hidden layers side by side (the first layer's weights
 stacked, the inner ones block-diagonal), the last layer's weights concatenated and divided by K.
 Each member's input normaliser is folded into its first layer against the first member's, which
-the merged network keeps; the critics' value normalisers likewise into their last layer. So
-`dydex eval`, `export`, `deploy` and `distill --teacher` read the merged checkpoint as any other,
-and `train --init-from` with `--algo.hidden` its widths: K times the members' (`algo.hidden` of
-its config.json, which records the members under `merge`). It equals the members' mean wherever
-no member's normalised input passes its clip (±10 standard deviations).
+the merged network keeps; the critics' value normalisers likewise into their last layer. An agent
+whose networks all members share (the catcher passes keep one thrower) is kept as it is, one
+member wide. So `dydex eval`, `export`, `deploy` and `distill --teacher` read the merged checkpoint
+as any other, and `train --init-from` with its widths: `algo.hidden` K times the members', and
+`algo.agent_hidden` for the agents kept one wide (its config.json, which records the members
+under `merge`). It equals the members' mean wherever no member's normalised input passes its clip
+(±10 standard deviations).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import torch
 from dydex.runs import atomic_save
 from dydex.serialize import write_json
 
-__all__ = ["MergeConfig", "merge", "merge_agent"]
+__all__ = ["MergeConfig", "merge", "merge_agent", "shared"]
 
 
 @dataclass
@@ -84,6 +86,12 @@ def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -
     return merged
 
 
+def shared(members: list[dict]) -> bool:
+    """Whether all members hold one agent's networks exactly (their mean is that agent)."""
+    first = members[0]
+    return all(set(m) == set(first) and all(torch.equal(m[n], first[n]) for n in first) for m in members[1:])
+
+
 def merge_agent(members: list[dict]) -> dict:
     """One agent's state dict (actor and critic, as `rl.mappo` saves them) from its members'."""
     k = len(members)
@@ -119,6 +127,7 @@ def merge(cfg: MergeConfig) -> Path:
         for what, theirs, ours in (
             ("algorithm", c["algo"]["algo"], first["algo"]["algo"]),
             ("hidden", c["algo"]["hidden"], first["algo"]["hidden"]),
+            ("agent_hidden", c["algo"].get("agent_hidden", {}), first["algo"].get("agent_hidden", {})),
             ("observations", layout_for(run_env_config(f)).spans(), layout),
         ):
             if theirs != ours:
@@ -126,15 +135,21 @@ def merge(cfg: MergeConfig) -> Path:
     blobs = [load(f) for f in files]
     for f, b in zip(files, blobs, strict=True):
         require_keys(b, ("agents",), f)
-    agents = {a: merge_agent([b["agents"][a] for b in blobs]) for a in blobs[0]["agents"]}
+    members = {a: [b["agents"][a] for b in blobs] for a in blobs[0]["agents"]}
+    kept = [a for a, m in members.items() if shared(m)]
+    agents = {a: copy.deepcopy(m[0]) if a in kept else merge_agent(m) for a, m in members.items()}
+    member_hidden = {a: first["algo"].get("agent_hidden", {}).get(a, first["algo"]["hidden"]) for a in agents}
+    hidden = [len(files) * h for h in first["algo"]["hidden"]]
+    widths = {a: list(w) if a in kept else [len(files) * h for h in w] for a, w in member_hidden.items()}
     config = copy.deepcopy(first)
-    config["algo"]["hidden"] = [len(files) * h for h in first["algo"]["hidden"]]
-    config["merge"] = {"members": [str(f) for f in files], "member_hidden": first["algo"]["hidden"]}
+    config["algo"]["hidden"] = hidden
+    config["algo"]["agent_hidden"] = {a: w for a, w in widths.items() if w != hidden}
+    config["merge"] = {"members": [str(f) for f in files], "member_hidden": member_hidden, "kept": kept}
     config["profile"] = f"mean action of {len(files)} checkpoints"
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     blob = {"agents": agents} | ({"algorithm": blobs[0]["algorithm"]} if "algorithm" in blobs[0] else {})
     atomic_save(blob, out / "checkpoint.pt")
     write_json(out / "config.json", config)
-    print(json.dumps({"out": str(out), "members": [str(f) for f in files]}))
+    print(json.dumps({"out": str(out), "members": [str(f) for f in files], "kept": kept}))
     return out

@@ -35,6 +35,10 @@ class MAPPOConfig:
 
     hidden: tuple[int, ...] = (512, 512, 512)
     """Hidden layer sizes of every actor and critic (ELU)."""
+    agent_hidden: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    """Per agent, the hidden sizes of its actor and critic where they are not `hidden` (e.g.
+    `--algo.agent-hidden thrower 256 256 128`). `dydex merge` writes it: an agent that all members
+    share keeps one member's width."""
     gamma: float = 0.995
     """Discount factor."""
     lam: float = 0.95
@@ -127,6 +131,12 @@ class MAPPOConfig:
             raise ValueError(
                 f"MAPPOConfig.hidden must be a non-empty tuple of positive sizes, got {self.hidden}"
             )
+        for name, sizes in self.agent_hidden.items():
+            if not sizes or any(h < 1 for h in sizes):
+                raise ValueError(
+                    f"MAPPOConfig.agent_hidden[{name!r}] must be a non-empty tuple of positive sizes, "
+                    f"got {sizes}"
+                )
         if self.algo not in algorithm_names():
             raise ValueError(f"MAPPOConfig.algo must be one of {algorithm_names()}, got {self.algo!r}")
         if self.human_policy is not None:
@@ -134,6 +144,10 @@ class MAPPOConfig:
 
             if not any(p.exists() for p in candidates(self.human_policy)):
                 raise ValueError(f"MAPPOConfig.human_policy: no such file {self.human_policy}")
+
+    def hidden_of(self, agent: str) -> tuple[int, ...]:
+        """The hidden sizes of `agent`'s actor and critic."""
+        return tuple(self.agent_hidden.get(agent, self.hidden))
 
 
 @dataclass(frozen=True)

@@ -36,8 +36,9 @@ class Agent(nn.Module):
     def __init__(self, spec: AgentSpec, cfg: MAPPOConfig) -> None:
         super().__init__()
         self.spec = spec
-        self.actor = GaussianActor(spec.obs_dim, spec.act_dim, cfg.hidden, cfg.init_std)
-        self.critic = Critic(spec.state_dim, cfg.hidden)
+        hidden = cfg.hidden_of(spec.name)
+        self.actor = GaussianActor(spec.obs_dim, spec.act_dim, hidden, cfg.init_std)
+        self.critic = Critic(spec.state_dim, hidden)
         self.optimizer = torch.optim.Adam(self.parameters(), lr=cfg.lr)
 
 
@@ -234,6 +235,12 @@ class MAPPO:
         self.generator = generator if generator is not None else torch.Generator()
         self.reduce, self.allreduce = reduce, allreduce
         state_dim = env.state_space.shape[0]
+        unknown = sorted(set(cfg.agent_hidden) - set(env.possible_agents))
+        if unknown:
+            raise ValueError(
+                f"MAPPOConfig.agent_hidden names {unknown}; "
+                f"this run's agents are {sorted(env.possible_agents)}"
+            )
         self.agents = {
             a: Agent(
                 AgentSpec(a, env.observation_spaces[a].shape[0], env.action_spaces[a].shape[0], state_dim),
@@ -412,7 +419,8 @@ class MAPPO:
                     if key in ours and ours[key].shape != value.shape:
                         raise ValueError(
                             f"TrainConfig.init_from: its {name}'s {key} is {tuple(value.shape)}, this run's "
-                            f"{tuple(ours[key].shape)}: give the run its network sizes (--algo.hidden)"
+                            f"{tuple(ours[key].shape)}: give the run its network sizes (--algo.hidden, "
+                            "--algo.agent-hidden)"
                         )
                 agent.load_state_dict(agents[name])
                 if self.cfg.warm_start_std > 0:
