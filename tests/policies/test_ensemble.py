@@ -15,10 +15,12 @@ from dydex import cli
 from dydex.envs.handover import HandoverEnv
 from dydex.eval.evaluate import PolicyPair, run_config, run_env_config
 from dydex.policies.ensemble import MergeConfig, merge, merge_agent
+from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec
 
 GEOMETRIC = Path(__file__).parents[2] / "checkpoints" / "mappo_cpu_geometric"
+HUMAN = Path(__file__).parents[2] / "checkpoints" / "human"
 SPEC = AgentSpec("catcher", obs_dim=7, act_dim=3, state_dim=9)
 
 
@@ -109,3 +111,49 @@ def test_members_with_other_observations_are_named(tmp_path):
     (other / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has observations"):
         merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "merged"))
+
+
+def test_merged_pi_star_is_its_members_mean_action(tmp_path):
+    # Members of pi* with their own weights, input statistics and sigma.
+    members = []
+    for seed in range(3):
+        folder = tmp_path / f"pi{seed}"
+        shutil.copytree(HUMAN, folder)
+        policy = load_human_policy(folder)
+        torch.manual_seed(seed)
+        with torch.no_grad():
+            for p in policy.net.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+            policy.obs_mean.add_(0.1 * torch.randn(OBS_DIM))
+            policy.obs_std.mul_(torch.empty(OBS_DIM).uniform_(0.7, 1.4))
+            policy.std.mul_(1.0 + seed)
+        torch.save(policy.state_dict(), folder / "policy.pt")
+        members.append(policy)
+    cli.main(
+        [
+            "merge",
+            "--checkpoints",
+            *(str(tmp_path / f"pi{s}") for s in range(3)),
+            "--out",
+            str(tmp_path / "pi"),
+        ]
+    )
+    merged = load_human_policy(tmp_path / "pi")
+    assert merged.cfg.hidden == tuple(3 * h for h in members[0].cfg.hidden)
+    o_star = members[0].obs_mean + members[0].obs_std * torch.randn(64, OBS_DIM)
+    with torch.no_grad():
+        mean = torch.stack([m(o_star) for m in members]).mean(0)
+        assert torch.allclose(merged(o_star), mean, atol=1e-5)
+        assert (members[0](o_star) - members[1](o_star)).abs().max() > 0.05
+    # sigma: the members' geometric mean, 6^(1/3) times the first member's.
+    assert torch.allclose(merged.std, members[0].std * 6 ** (1 / 3), rtol=1e-5)
+    with pytest.raises(ValueError, match="MergeConfig.checkpoints: .* is no pi"):
+        merge(MergeConfig(checkpoints=(tmp_path / "pi0", GEOMETRIC), out=tmp_path / "bad"))
+    other = HumanPolicy(HumanPolicyConfig(hidden=(8, 8)))
+    (tmp_path / "pi9").mkdir()
+    torch.save(other.state_dict(), tmp_path / "pi9" / "policy.pt")
+    config = json.loads((HUMAN / "config.json").read_text())
+    config["policy"]["hidden"] = [8, 8]
+    (tmp_path / "pi9" / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match="MergeConfig.checkpoints: .*pi9 has network"):
+        merge(MergeConfig(checkpoints=(tmp_path / "pi0", tmp_path / "pi9"), out=tmp_path / "bad"))

@@ -2,6 +2,7 @@
 mean of their actions, exactly.
 
     dydex merge --checkpoints runs/cat11 runs/cat10 runs/cat12 --out runs/merged
+    dydex merge --checkpoints out/pi_star0 out/pi_star1 out/pi_star2 --out out/pi_star   # pi*
 
 Students distilled apart (other seeds, other passes) make errors that differ, and their mean
 action can be better than any of them (the catcher passes, docs/results.md). The mean of K MLPs
@@ -29,7 +30,7 @@ import torch
 from dydex.runs import atomic_save
 from dydex.serialize import write_json
 
-__all__ = ["MergeConfig", "merge", "merge_agent", "shared"]
+__all__ = ["MergeConfig", "merge", "merge_agent", "merge_human", "shared"]
 
 
 @dataclass
@@ -38,9 +39,10 @@ class MergeConfig:
 
     checkpoints: tuple[Path, ...] = ()
     """Two or more checkpoints (`checkpoint.pt` or its run directory) of one algorithm, network
-    and observation layout; the first one's config.json (its env) is the merged checkpoint's."""
+    and observation layout, or two or more pi* (`policy.pt` or its folder, `dydex bc dagger`) of
+    one network; the first one's config.json (its env) is the merged checkpoint's."""
     out: Path = Path("runs/merged")
-    """Output run directory: checkpoint.pt and config.json."""
+    """Output run directory: checkpoint.pt (pi*: policy.pt) and config.json."""
 
     def __post_init__(self) -> None:
         if len(self.checkpoints) < 2:
@@ -58,12 +60,11 @@ def _linear_keys(state: dict, net: str) -> list[str]:
     return [f"{net}.{i}" for i in layers]
 
 
-def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -> dict:
-    """One network's merged weights. Member k reads its normaliser's input, which is the first
-    member's normalised input z times s_0 / s_k plus (m_0 - m_k) / s_k; its output is scaled by
-    out_scale[k] and the sum shifted by out_shift."""
+def _merge_net(members: list[dict], net: str, means, stds, out_scale, out_shift) -> dict:
+    """One network's merged weights. Member k normalises its input x as (x - means[k]) / stds[k],
+    so it reads the first member's normalised input z as z s_0 / s_k + (m_0 - m_k) / s_k; its
+    output is scaled by out_scale[k] and the sum shifted by out_shift."""
     first = members[0]
-    s0, m0 = _std(first, norm), first[f"{norm}.mean"]
     layers = _linear_keys(first, net)
     if len(layers) < 2:
         raise ValueError(f"merge: {net} has no hidden layer")
@@ -72,8 +73,8 @@ def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -
         weights = [m[f"{layer}.weight"].double() for m in members]
         biases = [m[f"{layer}.bias"].double() for m in members]
         if i == 0:
-            scale = [s0 / _std(m, norm) for m in members]
-            shift = [(m0 - m[f"{norm}.mean"]) / _std(m, norm) for m in members]
+            scale = [stds[0] / s for s in stds]
+            shift = [(means[0] - m) / s for m, s in zip(means, stds, strict=True)]
             w = torch.cat([wk * a for wk, a in zip(weights, scale, strict=True)], dim=0)
             b = torch.cat([bk + wk @ c for wk, bk, c in zip(weights, biases, shift, strict=True)])
         elif i < len(layers) - 1:
@@ -84,6 +85,13 @@ def _merge_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -
         merged[f"{layer}.weight"] = w.to(first[f"{layer}.weight"].dtype)
         merged[f"{layer}.bias"] = b.to(first[f"{layer}.bias"].dtype)
     return merged
+
+
+def _norm_net(members: list[dict], net: str, norm: str, out_scale, out_shift) -> dict:
+    """`_merge_net` for networks behind a `RunningNorm` called `norm`."""
+    means = [m[f"{norm}.mean"].double() for m in members]
+    stds = [_std(m, norm).double() for m in members]
+    return _merge_net(members, net, means, stds, out_scale, out_shift)
 
 
 def shared(members: list[dict]) -> bool:
@@ -101,7 +109,7 @@ def merge_agent(members: list[dict]) -> dict:
         if set(m) != keys or any(m[n].shape != first[n].shape for n in keys):
             raise ValueError(f"merge: member {i} has another network than member 0")
     state = copy.deepcopy(first)
-    state.update(_merge_net(members, "actor.net", "actor.obs_norm", [1.0 / k] * k, 0.0))
+    state.update(_norm_net(members, "actor.net", "actor.obs_norm", [1.0 / k] * k, 0.0))
     state["actor.log_std"] = torch.stack([m["actor.log_std"] for m in members]).mean(0)
     if "critic.net.0.weight" in first:
         # Values in return units: mean_k (s_k v_k + m_k); the merged critic's normalised value is
@@ -109,12 +117,69 @@ def merge_agent(members: list[dict]) -> dict:
         v0, vm0 = _std(first, "critic.value_norm"), first["critic.value_norm.mean"]
         scale = [(_std(m, "critic.value_norm") / (k * v0)).double() for m in members]
         shift = (sum(m["critic.value_norm.mean"] for m in members) / k - vm0).double() / v0
-        state.update(_merge_net(members, "critic.net", "critic.state_norm", scale, shift))
+        state.update(_norm_net(members, "critic.net", "critic.state_norm", scale, shift))
     return state
+
+
+def merge_human(members: list[dict]) -> dict:
+    """pi*'s state dict (`policies.human.HumanPolicy`) acting with its members' mean action; its
+    sigma is their geometric mean, as an agent's log sigma is the members' mean."""
+    k = len(members)
+    first = members[0]
+    for i, m in enumerate(members[1:], start=1):
+        if set(m) != set(first) or any(m[n].shape != first[n].shape for n in first):
+            raise ValueError(f"merge: pi* {i} has another network than pi* 0")
+    state = copy.deepcopy(first)
+    means = [m["obs_mean"].double() for m in members]
+    stds = [m["obs_std"].double() for m in members]
+    state.update(_merge_net(members, "net", means, stds, [1.0 / k] * k, 0.0))
+    state["std"] = torch.stack([m["std"].log() for m in members]).mean(0).exp()
+    return state
+
+
+def _human_dir(path: Path) -> Path | None:
+    """The pi* folder `path` names (its policy.pt or the folder), or None for another checkpoint."""
+    from dydex.checkpoints import candidates
+    from dydex.policies.human import CHECKPOINT, CONFIG
+
+    for p in candidates(path):
+        folder = p.parent if p.name == CHECKPOINT else p
+        if (folder / CHECKPOINT).is_file() and (folder / CONFIG).is_file():
+            return folder
+    return None
+
+
+def _merge_humans(folders: list[Path], out: Path) -> Path:
+    from dydex.checkpoints import load
+    from dydex.policies.human import CHECKPOINT, CONFIG
+
+    configs = [json.loads((f / CONFIG).read_text()) for f in folders]
+    for f, c in zip(folders[1:], configs[1:], strict=True):
+        if c["policy"] != configs[0]["policy"]:
+            raise ValueError(
+                f"MergeConfig.checkpoints: {f} has network {c['policy']}, {folders[0]} {configs[0]['policy']}"
+            )
+    states = [load(f / CHECKPOINT, "human policy", weights_only=True, map_location="cpu") for f in folders]
+    state = merge_human(states)
+    config = copy.deepcopy(configs[0])
+    config["policy"]["hidden"] = [len(folders) * h for h in configs[0]["policy"]["hidden"]]
+    config["std"] = state["std"].tolist()
+    config["merge"] = {"members": [str(f) for f in folders], "member_hidden": configs[0]["policy"]["hidden"]}
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_save(state, out / CHECKPOINT)
+    write_json(out / CONFIG, config)
+    print(json.dumps({"out": str(out), "members": [str(f) for f in folders]}))
+    return out
 
 
 def merge(cfg: MergeConfig) -> Path:
     """Write the merged checkpoint; return its run directory."""
+    humans = [_human_dir(Path(c)) for c in cfg.checkpoints]
+    if any(h is not None for h in humans):
+        if not all(humans):
+            odd = next(c for c, h in zip(cfg.checkpoints, humans, strict=True) if h is None)
+            raise ValueError(f"MergeConfig.checkpoints: {odd} is no pi* (policy.pt), the first pi* is")
+        return _merge_humans(humans, Path(cfg.out))
     from dydex.checkpoints import load, require_keys
     from dydex.envs.layout import layout_for
     from dydex.eval.evaluate import checkpoint_file, run_config, run_env_config
