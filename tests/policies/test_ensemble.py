@@ -18,6 +18,7 @@ from dydex.policies.ensemble import MergeConfig, merge, merge_agent
 from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec
+from dydex.serialize import from_jsonable
 
 GEOMETRIC = Path(__file__).parents[2] / "checkpoints" / "mappo_cpu_geometric"
 HUMAN = Path(__file__).parents[2] / "checkpoints" / "human"
@@ -82,7 +83,9 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
     cli.main(["merge", "--checkpoints", str(GEOMETRIC), str(other), "--out", str(tmp_path / "merged")])
     merged = tmp_path / "merged"
     # The thrower, which both members share exactly, is kept one member wide; the catcher is two.
-    own = MAPPOConfig(**{k: tuple(v) for k, v in run_config(GEOMETRIC)["algo"].items() if "hidden" in k})
+    own = from_jsonable(
+        MAPPOConfig, {k: v for k, v in run_config(GEOMETRIC)["algo"].items() if "hidden" in k}
+    )
     config = run_config(merged)
     assert config["merge"]["kept"] == ["thrower"]
     assert config["algo"]["hidden"] == [2 * h for h in own.hidden]
