@@ -23,14 +23,15 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.35
-                --checkpoint-action-filter 0.5 0.35`: the RGB student by DAgger from the geometric
-                pair (the catcher stage's by default: `--teacher` its first pass, `--teacher-ensemble`
-                the others), under its teacher's filters
+                --checkpoint-action-filter 0.5 0.35`: RGB students by DAgger from the geometric
+                pair, under its filters: from the catcher stage's passes, one from the first pass
+                alone and one from the three passes' mean action (`rgb_students`;
+                OUT/rgb_student<k>), and `dydex merge` of the two
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
 The shipped policies are the catcher stage's pair (`checkpoints/mappo_cpu_geometric`) and its
-RGB student (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
+RGB students' merge (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
 15 points of success, and their mean action is better than any of them (docs/results.md).
 MAPPO from the prior lost its successes within a few hundred iterations in every run measured,
 so it is a stage to run, not a default.
@@ -67,7 +68,7 @@ class PipelineConfig:
     stages: tuple[str, ...] = DEFAULT_STAGES
     """Stages to run, in order (a stage needs the earlier ones' outputs): any of `STAGES`."""
     rgb_teacher: str = "catcher"
-    """The geometric pair the RGB student learns from: one of `PAIRS`."""
+    """The geometric pair the RGB students learn from: one of `PAIRS`."""
     geometric: str = "catcher"
     """The geometric pair the eval stage measures (the shipped one): one of `PAIRS`."""
     seed: int = 0
@@ -142,9 +143,16 @@ class PipelineConfig:
             checkpoint_action_filter=(0.5, 0.35),
         )
     )
-    """The RGB distillation (its `teacher` is OUT/<rgb_teacher>, its `out` OUT/rgb), on the objects
+    """The RGB distillation (its teachers from OUT/<rgb_teacher>, `rgb_students`), on the objects
     the geometric pair learned on, under the filters its teacher acts and was last distilled under
     (the catcher stage's (0.5, 0.35))."""
+    rgb_students: tuple[tuple[int, ...], ...] = ((1,), (2, 1, 3))
+    """Where `rgb_teacher` is a merge (the catcher stage's), the RGB students by the members
+    (1-based) they learn from: the first the student's teacher, whose network it starts from, the
+    others its teacher ensemble (their mean action). Two or more students go in
+    OUT/rgb_student<k>, and OUT/rgb is their merge. Measured (docs/results.md): the students of
+    the first pass and of the three passes' mean, 88.4 / 79.2 and 92.8 / 78.5 % on seed 11, their
+    merge 92.1 / 79.4 %."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -173,6 +181,11 @@ class PipelineConfig:
         if self.mappo_time_budget_s <= 0:
             raise ValueError(
                 f"PipelineConfig.mappo_time_budget_s must be > 0 s, got {self.mappo_time_budget_s}"
+            )
+        if not self.rgb_students or any(not m or min(m) < 1 for m in self.rgb_students):
+            raise ValueError(
+                "PipelineConfig.rgb_students must be one or more non-empty tuples of members >= 1, "
+                f"got {self.rgb_students}"
             )
         if self.eval_episodes < 1 or self.rgb_eval_episodes < 1:
             raise ValueError("PipelineConfig.eval_episodes and rgb_eval_episodes must be >= 1")
@@ -302,21 +315,41 @@ def stage_mappo(cfg: PipelineConfig, out: Path) -> None:
 
 
 def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.policies.ensemble import MergeConfig, merge
     from dydex.rl.distill import distill
 
-    teacher, others = rgb_teachers(cfg)
-    distill(dataclasses.replace(cfg.rgb, teacher=teacher, teacher_ensemble=others, out=out, seed=cfg.seed))
+    students = rgb_teachers(cfg)
+    runs = rgb_runs(cfg, len(students))
+    for run, (teacher, others) in zip(runs, students, strict=True):
+        distill(
+            dataclasses.replace(cfg.rgb, teacher=teacher, teacher_ensemble=others, out=run, seed=cfg.seed)
+        )
+    if len(runs) > 1:
+        merge(MergeConfig(checkpoints=tuple(runs), out=out))
 
 
-def rgb_teachers(cfg: PipelineConfig) -> tuple[Path, tuple[Path, ...]]:
-    """The RGB stage's teacher and teacher ensemble: OUT/<rgb_teacher>, or, where that is a merge
-    (`dydex merge`), its members, so that the student starts from a member's network (its width)
-    and learns their mean action, which is the merge's."""
+def rgb_runs(cfg: PipelineConfig, students: int) -> list[Path]:
+    """The RGB students' run directories: OUT/rgb itself for one, else OUT/rgb_student<k>."""
+    return (
+        [cfg.out / "rgb"] if students == 1 else [cfg.out / f"rgb_student{k}" for k in range(1, students + 1)]
+    )
+
+
+def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:
+    """Per RGB student, its teacher and teacher ensemble: where OUT/<rgb_teacher> is a merge (`dydex
+    merge`), its members by `rgb_students`, so that each student starts from a member's network
+    (its width); otherwise one student of OUT/<rgb_teacher>."""
     from dydex.eval.evaluate import run_config
 
     teacher = cfg.out / cfg.rgb_teacher
     members = [Path(m).parent for m in run_config(teacher).get("merge", {}).get("members", ())]
-    return (members[0], tuple(members[1:])) if members else (teacher, ())
+    if not members:
+        return [(teacher, ())]
+    if max(max(m) for m in cfg.rgb_students) > len(members):
+        raise ValueError(
+            f"PipelineConfig.rgb_students: {teacher} has {len(members)} members, got {cfg.rgb_students}"
+        )
+    return [(members[m[0] - 1], tuple(members[k - 1] for k in m[1:])) for m in cfg.rgb_students]
 
 
 def stage_eval(cfg: PipelineConfig, out: Path) -> None:
