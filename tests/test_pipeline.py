@@ -77,6 +77,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     assert all(r["agents"] == ["catcher"] and r["student_only"] == ["thrower"] for r in runs)
     merged = json.loads((tmp_path / "catcher" / "config.json").read_text())
     assert merged["merge"]["members"] == [str(p / "checkpoint.pt") for p in passes]
+    assert merged["merge"]["kept"] == ["thrower"]  # the passes' one thrower, one member wide
     # The RGB students would learn from the first pass, and from the passes' mean action starting
     # from the second's network; a pair that is no merge teaches one student.
     assert rgb_teachers(cfg) == [(passes[0], ()), (passes[1], (passes[0], passes[2]))]

@@ -178,7 +178,9 @@ def merge(cfg: MergeConfig) -> Path:
     if any(h is not None for h in humans):
         if not all(humans):
             odd = next(c for c, h in zip(cfg.checkpoints, humans, strict=True) if h is None)
-            raise ValueError(f"MergeConfig.checkpoints: {odd} is no pi* (policy.pt), the first pi* is")
+            raise ValueError(
+                f"MergeConfig.checkpoints: {odd} is no pi* (no policy.pt); merge pi* with pi* only"
+            )
         return _merge_humans(humans, Path(cfg.out))
     from dydex.checkpoints import load, require_keys
     from dydex.envs.layout import layout_for
