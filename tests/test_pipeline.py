@@ -9,7 +9,7 @@ import pytest
 
 from dydex.demos.scripted import ScriptedThrowerConfig
 from dydex.experts.distill import ExpertDistillConfig
-from dydex.pipeline import PipelineConfig, mappo_config, pipeline, prior_runs, rgb_runs, rgb_teachers
+from dydex.pipeline import PipelineConfig, mappo_config, member_runs, pipeline, prior_runs, rgb_teachers
 from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.config import load_run_config
 from dydex.rl.distill import DistillConfig
@@ -82,8 +82,9 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     # from the second's network; a pair that is no merge teaches one student.
     assert rgb_teachers(cfg) == [(passes[0], ()), (passes[1], (passes[0], passes[2]))]
     assert rgb_teachers(dataclasses.replace(cfg, rgb_teacher="ensemble")) == [(tmp_path / "ensemble", ())]
-    assert rgb_runs(cfg, 2) == [tmp_path / "rgb_student1", tmp_path / "rgb_student2"]
-    assert rgb_runs(cfg, 1) == [tmp_path / "rgb"]
+    assert member_runs(cfg, "rgb", 2) == [tmp_path / "rgb_student1", tmp_path / "rgb_student2"]
+    assert member_runs(cfg, "rgb", 1) == [tmp_path / "rgb"]
+    assert member_runs(cfg, "catcher", 3) == passes
     with pytest.raises(ValueError, match="PipelineConfig.rgb_students: .* has 3 members"):
         rgb_teachers(dataclasses.replace(cfg, rgb_students=((4,),)))
     with pytest.raises(ValueError, match="PipelineConfig.rgb_students must be one or more"):

@@ -243,7 +243,7 @@ def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
     from dydex.policies.ensemble import MergeConfig, merge
 
-    passes = catcher_runs(cfg)
+    passes = member_runs(cfg, "catcher", len(cfg.catcher_seeds))
     init = cfg.out / "ensemble"
     for run, seed in zip(passes, cfg.catcher_seeds, strict=True):
         distill_experts(
@@ -260,11 +260,16 @@ def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
         merge(MergeConfig(checkpoints=tuple(passes), out=out))
 
 
-def catcher_runs(cfg: PipelineConfig) -> list[Path]:
-    """The catcher passes' run directories: OUT/catcher itself for one pass, else OUT/catcher_pass<k>."""
-    if len(cfg.catcher_seeds) == 1:
-        return [cfg.out / "catcher"]
-    return [cfg.out / f"catcher_pass{k}" for k in range(1, len(cfg.catcher_seeds) + 1)]
+MEMBERS = {"catcher": "catcher_pass", "rgb": "rgb_student"}
+"""The stages whose output is a merge of several runs, and their runs' directory prefix."""
+
+
+def member_runs(cfg: PipelineConfig, stage: str, n: int) -> list[Path]:
+    """The run directories of a merging stage's `n` members (`MEMBERS`): OUT/<stage> itself for
+    one, else OUT/<prefix><k>, whose merge is OUT/<stage>."""
+    if n == 1:
+        return [cfg.out / stage]
+    return [cfg.out / f"{MEMBERS[stage]}{k}" for k in range(1, n + 1)]
 
 
 def mappo_config(cfg: PipelineConfig, out: Path):
@@ -319,20 +324,13 @@ def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
     from dydex.rl.distill import distill
 
     students = rgb_teachers(cfg)
-    runs = rgb_runs(cfg, len(students))
+    runs = member_runs(cfg, "rgb", len(students))
     for run, (teacher, others) in zip(runs, students, strict=True):
         distill(
             dataclasses.replace(cfg.rgb, teacher=teacher, teacher_ensemble=others, out=run, seed=cfg.seed)
         )
     if len(runs) > 1:
         merge(MergeConfig(checkpoints=tuple(runs), out=out))
-
-
-def rgb_runs(cfg: PipelineConfig, students: int) -> list[Path]:
-    """The RGB students' run directories: OUT/rgb itself for one, else OUT/rgb_student<k>."""
-    return (
-        [cfg.out / "rgb"] if students == 1 else [cfg.out / f"rgb_student{k}" for k in range(1, students + 1)]
-    )
 
 
 def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:

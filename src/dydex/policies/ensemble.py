@@ -100,14 +100,19 @@ def shared(members: list[dict]) -> bool:
     return all(set(m) == set(first) and all(torch.equal(m[n], first[n]) for n in first) for m in members[1:])
 
 
+def _check_same_network(members: list[dict], what: str) -> None:
+    """A ValueError unless every member's state dict has the first's keys and shapes."""
+    first = members[0]
+    for i, m in enumerate(members[1:], start=1):
+        if set(m) != set(first) or any(m[n].shape != first[n].shape for n in first):
+            raise ValueError(f"merge: {what} {i} has another network than {what} 0")
+
+
 def merge_agent(members: list[dict]) -> dict:
     """One agent's state dict (actor and critic, as `rl.mappo` saves them) from its members'."""
     k = len(members)
     first = members[0]
-    keys = set(first)
-    for i, m in enumerate(members[1:], start=1):
-        if set(m) != keys or any(m[n].shape != first[n].shape for n in keys):
-            raise ValueError(f"merge: member {i} has another network than member 0")
+    _check_same_network(members, "member")
     state = copy.deepcopy(first)
     state.update(_norm_net(members, "actor.net", "actor.obs_norm", [1.0 / k] * k, 0.0))
     state["actor.log_std"] = torch.stack([m["actor.log_std"] for m in members]).mean(0)
@@ -125,11 +130,8 @@ def merge_human(members: list[dict]) -> dict:
     """pi*'s state dict (`policies.human.HumanPolicy`) acting with its members' mean action; its
     sigma is their geometric mean, as an agent's log sigma is the members' mean."""
     k = len(members)
-    first = members[0]
-    for i, m in enumerate(members[1:], start=1):
-        if set(m) != set(first) or any(m[n].shape != first[n].shape for n in first):
-            raise ValueError(f"merge: pi* {i} has another network than pi* 0")
-    state = copy.deepcopy(first)
+    _check_same_network(members, "pi*")
+    state = copy.deepcopy(members[0])
     means = [m["obs_mean"].double() for m in members]
     stds = [m["obs_std"].double() for m in members]
     state.update(_merge_net(members, "net", means, stds, [1.0 / k] * k, 0.0))
