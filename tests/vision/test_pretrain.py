@@ -121,3 +121,72 @@ def test_config_validation_names_the_field():
         PretrainConfig(resolution=8)
     with pytest.raises(ValueError, match="RolloutDataConfig.toss_prob"):
         RolloutDataConfig(toss_prob=2.0)
+
+
+def test_rollout_frames_carry_the_geometric_features_of_their_state():
+    frames = generate_frames("cube,sphere", FEW, resolution=32, seed=0)
+    f = frames.features
+    assert f.shape == (len(frames), 8) and f.dtype == np.float32
+    seen = (frames.labels[:, 0] > 0) & (f[:, 7] == 1)
+    assert seen.mean() > 0.5
+    # the projected centre and the mask's centroid of the same frame agree to about a pixel (1/32)
+    assert np.abs(f[seen, 1:3] - frames.labels[seen, 1:3]).mean() < 0.04
+    assert np.all(f[f[:, 7] == 0] == 0)  # the invisible convention
+    assert np.array_equal(frames.targets("geometric"), f) and frames.targets("mask") is frames.labels
+    no_state = Frames(frames.images[:2], frames.labels[:2], frames.object_index[:2], frames.object_names)
+    with pytest.raises(ValueError, match="geometric features"):
+        no_state.targets("geometric")
+
+
+def test_mirroring_a_geometric_f_flips_its_centre_and_box():
+    images = torch.zeros((1, 2, 3, 3), dtype=torch.uint8)
+    f = torch.tensor([[0.01, 0.2, 0.3, 0.1, 0.2, 0.35, 0.4, 1.0]])
+    gen = torch.Generator().manual_seed(0)
+    seen = set()
+    for _ in range(20):
+        _, y = mirror_half(images, f, gen)
+        seen.add(tuple(round(v, 6) for v in y[0].tolist()))
+    # mirrored: x_c 0.2 -> 0.8, the box's x from [0.1, 0.35] to [0.65, 0.9]; the rest kept
+    assert seen == {
+        tuple(round(v, 6) for v in f[0].tolist()),
+        (0.01, 0.8, 0.3, 0.65, 0.2, 0.9, 0.4, 1.0),
+    }
+
+
+def test_a_geometric_target_run_fits_f_itself_and_can_start_from_a_mask_encoder(tmp_path):
+    common = dict(
+        out=tmp_path,
+        resolution=32,
+        train_objects="cube",
+        unseen_objects="",
+        data=FEW,
+        val_steps=3,
+        lr=1e-3,
+        batch_size=8,
+        max_steps=4,
+        eval_every=4,
+        log_every=2,
+        progress=False,
+        cache_dir=tmp_path / "cache",
+    )
+    mask_path = pretrain(PretrainConfig(run_name="mask", encoder=TINY, **common))
+    geo_cfg = PretrainConfig(
+        run_name="geo",
+        encoder=EncoderConfig(target="geometric"),
+        init_checkpoint=mask_path,
+        **common,
+    )
+    path = pretrain(geo_cfg)
+    model, meta = load_encoder(path)
+    assert model.cfg == EncoderConfig(channels=(8, 8, 16), hidden=16, target="geometric")
+    assert not any(k.startswith("head.") for k in model.state_dict())
+    row = meta["results"]["val"]["cube"]
+    assert {"x_min", "y_max", "in_view", "visible"} <= set(row) and row["frames"] == 2 * 3
+    images = torch.zeros((2, 32, 32, 3), dtype=torch.uint8)
+    assert torch.equal(model.predict_targets(images), model(images))
+    assert torch.equal(model.predict_labels(images), model(images)[:, :3])
+    assert "| x_min |" in (tmp_path / "geo" / "eval.md").read_text()
+    with pytest.raises(ValueError, match="EncoderConfig.target"):
+        EncoderConfig(target="depth")
+    with pytest.raises(ValueError, match="EncoderConfig.feature_dim"):
+        EncoderConfig(target="geometric", feature_dim=16)

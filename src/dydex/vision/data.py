@@ -7,7 +7,8 @@ random point of the head camera's view cone (image coordinates drawn in `view_ma
 [0, 1]^2, depth in `depth_range`) with a random orientation and a random toss velocity, so that the
 labels cover the whole image, some frames show the object in the hand, some partly or not at
 all in view. The env's own failures reset envs as usual (a fresh grasp, fresh randomisation).
-Every control step renders every env and keeps (image, labels, object index).
+Every rendered frame keeps (image, mask labels, object index, the geometric source's f of the
+frame's state).
 
 Demonstrations (`read_demo_frames`). The demos dataset stores per-step head-camera RGB and object
 masks per episode; the keys are configurable (see `DemoKeys`), masks are nonzero on the object.
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from dydex.assets.objects import resolve_objects
+from dydex.envs.features import FEATURE_DIM
 from dydex.sim.batch_render import RenderConfig
 from dydex.vision.camera import HeadCamera
 from dydex.vision.labels import mask_labels
@@ -80,12 +82,30 @@ class Frames:
     """Index into `object_names`. Shape: (M,), int64."""
     object_names: list[str]
     """Names of the objects the indices refer to."""
+    features: np.ndarray | None = None
+    """The geometric source's f of each frame's state (`envs.features`), the encoder's "geometric"
+    target; None where the frames come without their states (demos). Shape: (M, 8), float32."""
 
     def __len__(self) -> int:
         return len(self.labels)
 
+    def targets(self, target: str) -> np.ndarray:
+        """What an encoder pretrained on `target` ("mask" or "geometric") regresses. Shape: (M, 3 or 8)."""
+        if target == "mask":
+            return self.labels
+        if target != "geometric":
+            raise ValueError(f"target must be 'mask' or 'geometric', got {target!r}")
+        if self.features is None:
+            raise ValueError(
+                "the geometric target needs each frame's geometric features, which env rollouts give "
+                "and a demos dataset does not: pretrain on rollouts, or with --encoder.target mask"
+            )
+        return self.features
+
     def select(self, rows: np.ndarray) -> Frames:
-        return Frames(self.images[rows], self.labels[rows], self.object_index[rows], self.object_names)
+        features = None if self.features is None else self.features[rows]
+        rows_of = (self.images[rows], self.labels[rows], self.object_index[rows])
+        return Frames(*rows_of, self.object_names, features)
 
     @staticmethod
     def concat(parts: list[Frames]) -> Frames:
@@ -94,11 +114,15 @@ class Frames:
         for p in parts:
             names += [n for n in p.object_names if n not in names]
         idx = [np.array([names.index(n) for n in p.object_names])[p.object_index] for p in parts]
+        features = None
+        if all(p.features is not None for p in parts):
+            features = np.concatenate([p.features for p in parts])
         return Frames(
             np.concatenate([p.images for p in parts]),
             np.concatenate([p.labels for p in parts]),
             np.concatenate(idx).astype(np.int64),
             names,
+            features,
         )
 
 
@@ -179,6 +203,7 @@ def generate_frames(
         n = env.num_envs
         images = np.empty((cfg.steps, n, resolution, resolution, 3), dtype=np.uint8)
         labels = np.empty((cfg.steps, n, 3), dtype=np.float32)
+        features = np.empty((cfg.steps, n, FEATURE_DIM), dtype=np.float32)
         steps = range(cfg.steps)
         if progress:
             from tqdm import tqdm
@@ -201,8 +226,15 @@ def generate_frames(
             rgb, mask = camera.render(env)
             images[t] = rgb
             labels[t] = mask_labels(mask)
+            features[t] = env.geometric_features(env)
         obj = np.tile(env.object_index, cfg.steps)
-        return Frames(images.reshape(-1, resolution, resolution, 3), labels.reshape(-1, 3), obj, names)
+        return Frames(
+            images.reshape(-1, resolution, resolution, 3),
+            labels.reshape(-1, 3),
+            obj,
+            names,
+            features.reshape(-1, FEATURE_DIM),
+        )
     finally:
         camera.close()
         env.close()

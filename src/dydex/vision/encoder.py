@@ -3,6 +3,7 @@
     I (N, H, W, 3) uint8 --normalise--> stem conv 3x3 /2 --> [BasicBlock /2 + CBAM] x stages
         --> spatial soft-argmax keypoints + mean per channel --> Linear -> ReLU -> Linear --> f (N, 8)
     pretraining only: linear head f --> (delta, x_c, y_c)      L = || f_o - f_i ||_2^2   (Eq. 11)
+    or, with target "geometric", f itself --> the geometric source's f of the frame's state
 
 CBAM (Woo et al. 2018), after each residual block's second convolution, before the skip sum:
     channel attention  M_c = sigmoid(MLP(avgpool(F)) + MLP(maxpool(F)))         F' = M_c * F
@@ -32,7 +33,7 @@ import torch
 from torch import nn
 
 from dydex.envs.features import FEATURE_DIM
-from dydex.vision.labels import LABEL_DIM
+from dydex.vision.labels import LABEL_DIM, TARGETS
 
 CHECKPOINT_VERSION = 1
 POOLINGS = ("keypoints", "grid")
@@ -61,6 +62,11 @@ class EncoderConfig:
     """Size of the embedding f (the paper's 8)."""
     coords: bool = True
     """Append normalised (x, y) pixel-coordinate channels to every residual block's input (CoordConv)."""
+    target: str = "mask"
+    """What pretraining regresses (`labels.TARGETS`): "mask", the paper's (delta, x_c, y_c) from the
+    object mask through a linear head on f (Eq. 11); "geometric", f itself regressing the geometric
+    feature source's 8-vector (centroid, area share, bounding box, visibility) of the frame's state,
+    so that f means what the geometric-feature policies read (no head)."""
 
     def __post_init__(self) -> None:
         if len(self.channels) < 2 or any(c < 1 for c in self.channels):
@@ -73,6 +79,13 @@ class EncoderConfig:
             raise ValueError(f"EncoderConfig.spatial_kernel must be odd and >= 1, got {self.spatial_kernel}")
         if self.pooling not in POOLINGS:
             raise ValueError(f"EncoderConfig.pooling must be one of {POOLINGS}, got {self.pooling!r}")
+        if self.target not in TARGETS:
+            raise ValueError(f"EncoderConfig.target must be one of {tuple(TARGETS)}, got {self.target!r}")
+        if self.target == "geometric" and self.feature_dim != FEATURE_DIM:
+            raise ValueError(
+                f"EncoderConfig.feature_dim must be {FEATURE_DIM} with target 'geometric' (f is the "
+                f"geometric source's vector), got {self.feature_dim}"
+            )
         if self.pool < 1 or self.hidden < 1 or self.feature_dim < 1:
             raise ValueError(
                 "EncoderConfig.pool, hidden and feature_dim must be >= 1, "
@@ -213,7 +226,8 @@ class VisionEncoder(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(cfg.hidden, cfg.feature_dim),
         )
-        self.head = nn.Linear(cfg.feature_dim, LABEL_DIM)
+        mask_head = cfg.target == "mask"
+        self.head: nn.Module = nn.Linear(cfg.feature_dim, LABEL_DIM) if mask_head else nn.Identity()
 
     @staticmethod
     def check_images(images: torch.Tensor | np.ndarray) -> torch.Tensor:
@@ -236,13 +250,18 @@ class VisionEncoder(nn.Module):
 
     def forward(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
         """Embed images. Input Shape: (N, H, W, 3) uint8. Output Shape: (N, feature_dim), float32."""
-        x = self.check_images(images).to(self.head.weight.device)
+        x = self.check_images(images).to(self.stem[0].weight.device)
         x = x.permute(0, 3, 1, 2).float().div_(255.0).sub_(self.MEAN).div_(self.STD)
         return self.mlp(self.pool(self.blocks(self.stem(x))))
 
-    def predict_labels(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
-        """(delta, x_c, y_c) through the pretraining head. Shape: (N, 3), float32."""
+    def predict_targets(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """What pretraining regresses (`cfg.target`): (delta, x_c, y_c) through the head, or f itself.
+        Shape: (N, 3) or (N, 8), float32."""
         return self.head(self(images))
+
+    def predict_labels(self, images: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """(delta, x_c, y_c): the head's, or the first three entries of a geometric f. Shape: (N, 3)."""
+        return self.predict_targets(images)[:, :LABEL_DIM]
 
 
 def num_parameters(module: nn.Module) -> int:

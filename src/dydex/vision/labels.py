@@ -19,6 +19,14 @@ import numpy as np
 
 LABEL_DIM = 3
 LABEL_NAMES = ("delta", "x_c", "y_c")
+GEOMETRIC_NAMES = ("delta", "x_c", "y_c", "x_min", "y_min", "x_max", "y_max", "in_view")
+"""The geometric feature source's f (`dydex.envs.features`; its last entry is the source's visible
+flag, named apart from the tables' "visible", the share of frames with object pixels), the
+encoder's "geometric" target."""
+TARGETS = {"mask": LABEL_NAMES, "geometric": GEOMETRIC_NAMES}
+"""What the encoder can be pretrained to regress, and the names of its parts: "mask", the paper's
+(delta, x_c, y_c) from the object mask through a linear head; "geometric", f itself regressing the
+geometric source's 8-vector of the frame's state."""
 
 
 def _check_mask(mask: np.ndarray) -> np.ndarray:

@@ -2,9 +2,10 @@
 
 Pretraining (paper §III-B.1): the encoder's linear head regresses f_i = (delta, x_c, y_c) from the
 image with L = || f_o - f_i ||_2^2 (Eq. 11; averaged over the batch and the 3 labels), Adam,
-lr 1e-4. Splits by object: the training objects are fitted (on rollouts of one seed) and checked on
-held-out rollouts of another seed (`val`); the unseen objects are never fitted (`unseen`, the
-generalisation figure).
+lr 1e-4. With `EncoderConfig.target` "geometric" the same loss fits f itself to the geometric
+feature source's 8-vector of each frame's state (rollout frames only). Splits by object: the
+training objects are fitted (on rollouts of one seed) and checked on held-out rollouts of another
+seed (`val`); the unseen objects are never fitted (`unseen`, the generalisation figure).
 
 Example:
     dydex vision pretrain --resolution 96 --time-budget-s 150 --out checkpoints --run-name vision
@@ -33,7 +34,7 @@ from dydex.vision.encoder import (
     num_parameters,
     save_encoder,
 )
-from dydex.vision.labels import LABEL_NAMES
+from dydex.vision.labels import TARGETS
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[3] / "checkpoints" / "vision" / "encoder.pt"
 """The committed pretrained encoder (repository checkout)."""
@@ -65,7 +66,8 @@ class PretrainConfig:
     cache_dir: Path | None = None
     """Keep generated frames here (one .npz per split, keyed by everything that makes them) and reuse them."""
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
-    """Architecture (ignored with `init_checkpoint`, whose architecture is used)."""
+    """Architecture and target. With `init_checkpoint` the architecture is the checkpoint's and only
+    `target` is read: a "mask" encoder started toward "geometric" keeps every weight but its head."""
     init_checkpoint: Path | None = None
     """Start from this encoder's weights (continue or fine-tune; the optimiser starts afresh)."""
     lr: float = 1e-4
@@ -118,9 +120,9 @@ def _frames(cfg: PretrainConfig, objects: str, steps: int, seed: int, part: str 
         cache = Path(cfg.cache_dir) / f"frames_{cfg.resolution}px_{digest}.npz"
         if cache.exists():
             with np.load(cache) as z:
-                return Frames(
-                    z["images"], z["labels"], z["object_index"], [str(n) for n in z["object_names"]]
-                )
+                features = z["features"] if "features" in z else None
+                names = [str(n) for n in z["object_names"]]
+                return Frames(z["images"], z["labels"], z["object_index"], names, features)
     frames = generate_frames(objects, data, cfg.resolution, seed, progress=cfg.progress)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
@@ -130,6 +132,7 @@ def _frames(cfg: PretrainConfig, objects: str, steps: int, seed: int, part: str 
             labels=frames.labels,
             object_index=frames.object_index,
             object_names=np.array(frames.object_names),
+            features=frames.features,
         )
     return frames
 
@@ -137,15 +140,19 @@ def _frames(cfg: PretrainConfig, objects: str, steps: int, seed: int, part: str 
 def mirror_half(
     images: torch.Tensor, labels: torch.Tensor, gen: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mirror a random half of a batch left-right; a seen object's x_c becomes 1 - x_c.
+    """Mirror a random half of a batch left-right; a seen object's x_c becomes 1 - x_c (and, for a
+    geometric f, its box's x_min, x_max become 1 - x_max, 1 - x_min).
 
-    images: Shape: (B, H, W, 3) uint8. labels: (delta, x_c, y_c), Shape: (B, 3).
+    images: Shape: (B, H, W, 3) uint8. labels: (delta, x_c, y_c) or a geometric f, Shape: (B, 3 or 8).
     """
     flip = torch.rand(len(images), generator=gen) < 0.5
     images, labels = images.clone(), labels.clone()
     images[flip] = images[flip].flip(dims=(2,))
     seen = flip & (labels[:, 0] > 0)
     labels[seen, 1] = 1.0 - labels[seen, 1]
+    if labels.shape[1] == len(TARGETS["geometric"]):
+        x_min, x_max = labels[seen, 3].clone(), labels[seen, 5].clone()
+        labels[seen, 3], labels[seen, 5] = 1.0 - x_max, 1.0 - x_min
     return images, labels
 
 
@@ -153,27 +160,30 @@ def mirror_half(
 def per_object_mse(
     model: VisionEncoder, frames: Frames, batch_size: int = 256
 ) -> dict[str, dict[str, float]]:
-    """Label MSE per object (mean over its frames of the squared error, per label and averaged).
+    """Target MSE per object (mean over its frames of the squared error, per target part and averaged;
+    the parts are the model's target's, `labels.TARGETS`).
 
-    Returns: name -> {"mse", "delta", "x_c", "y_c", "frames", "visible"}, plus "all" over every frame.
+    Returns: name -> {"mse", "delta", "x_c", "y_c", ..., "frames", "visible"}, plus "all" over every frame.
     """
     was_training = model.training
     model.eval()
     pred = np.concatenate(
         [
-            model.predict_labels(frames.images[i : i + batch_size]).numpy()
+            model.predict_targets(frames.images[i : i + batch_size]).numpy()
             for i in range(0, len(frames), batch_size)
         ]
     )
     model.train(was_training)
-    err = (pred - frames.labels) ** 2  # (M, 3)
+    targets = frames.targets(model.cfg.target)
+    err = (pred - targets) ** 2  # (M, 3 or 8)
     out: dict[str, dict[str, float]] = {}
     groups = [(n, frames.object_index == k) for k, n in enumerate(frames.object_names)]
     for name, rows in [*groups, ("all", np.ones(len(frames), dtype=bool))]:
         if not rows.any():
             continue
         e = err[rows]
-        row = {"mse": float(e.mean()), **{lbl: float(e[:, j].mean()) for j, lbl in enumerate(LABEL_NAMES)}}
+        names = TARGETS[model.cfg.target]
+        row = {"mse": float(e.mean()), **{lbl: float(e[:, j].mean()) for j, lbl in enumerate(names)}}
         row["frames"] = int(rows.sum())
         row["visible"] = float((frames.labels[rows, 0] > 0).mean())
         out[name] = row
@@ -181,17 +191,18 @@ def per_object_mse(
 
 
 def format_table(results: dict[str, dict[str, dict[str, float]]]) -> str:
-    """Markdown table: split, object, frames, visible share, MSE and its per-label parts."""
+    """Markdown table: split, object, frames, visible share, MSE and its per-target parts."""
+    first = next(iter(next(iter(results.values())).values()))
+    parts = [k for k in first if k not in ("mse", "frames", "visible")]
     lines = [
-        "| split | object | frames | visible | MSE | delta | x_c | y_c |",
-        "|---|---|---|---|---|---|---|---|",
+        "| split | object | frames | visible | MSE | " + " | ".join(parts) + " |",
+        "|---" * (5 + len(parts)) + "|",
     ]
     for split, table in results.items():
         for name, r in table.items():
-            lines.append(
-                f"| {split} | {name} | {r['frames']} | {r['visible']:.2f} | {r['mse']:.2e} | "
-                f"{r['delta']:.2e} | {r['x_c']:.2e} | {r['y_c']:.2e} |"
-            )
+            cells = " | ".join(f"{r[p]:.2e}" for p in parts)
+            head = f"| {split} | {name} | {r['frames']} | {r['visible']:.2f} | {r['mse']:.2e} |"
+            lines.append(f"{head} {cells} |")
     return "\n".join(lines)
 
 
@@ -227,13 +238,14 @@ def pretrain(cfg: PretrainConfig) -> Path:
                 f"PretrainConfig.init_checkpoint was trained at {init_meta['resolution']} px, "
                 f"resolution is {cfg.resolution}"
             )
+        model = retarget(model, cfg.encoder.target)
         model.train()
         prior_steps = int(init_meta.get("total_steps", init_meta.get("steps", 0)))
     else:
         model, prior_steps = VisionEncoder(cfg.encoder), 0
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     images = torch.from_numpy(train.images)
-    labels = torch.from_numpy(train.labels)
+    labels = torch.from_numpy(train.targets(model.cfg.target))
     gen = torch.Generator().manual_seed(cfg.seed)
     writer = SummaryWriter(str(run_dir))
     csv_file = (run_dir / "metrics.csv").open("w", newline="")
@@ -249,7 +261,7 @@ def pretrain(cfg: PretrainConfig) -> Path:
             x, y = images[rows], labels[rows]
             if cfg.hflip:
                 x, y = mirror_half(x, y, gen)
-            loss = torch.mean((model.predict_labels(x) - y) ** 2)  # Eq. 11
+            loss = torch.mean((model.predict_targets(x) - y) ** 2)  # Eq. 11
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -306,6 +318,19 @@ def pretrain(cfg: PretrainConfig) -> Path:
         "image_source": "dataset" if cfg.dataset is not None else "env rollouts (dydex.vision.data)",
     }
     return save_encoder(run_dir / "encoder.pt", model, meta)
+
+
+def retarget(model: VisionEncoder, target: str) -> VisionEncoder:
+    """`model` with pretraining target `target`: itself if it has it, else the same architecture
+    with every weight but the head (which the "geometric" target has not, and "mask" starts afresh)."""
+    if model.cfg.target == target:
+        return model
+    other = VisionEncoder(dataclasses.replace(model.cfg, target=target))
+    weights = {k: v for k, v in model.state_dict().items() if not k.startswith("head.")}
+    missing, unexpected = other.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith("head.") for k in missing):
+        raise ValueError(f"retarget: weights do not match ({missing}, {unexpected})")
+    return other
 
 
 def _resolved(cfg: PretrainConfig) -> dict:
