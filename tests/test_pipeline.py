@@ -80,15 +80,22 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     assert merged["merge"]["kept"] == ["thrower"]  # the passes' one thrower, one member wide
     # The RGB students would learn from the first pass, and from the passes' mean action starting
     # from the second's network; a pair that is no merge teaches one student.
-    assert rgb_teachers(cfg) == [(passes[0], ()), (passes[1], (passes[0], passes[2]))]
+    assert rgb_teachers(cfg) == [(tmp_path / "catcher", ())]  # the default: the merge's own student
+    members = dataclasses.replace(cfg, rgb_students=((1,), (2, 1, 3)))
+    assert rgb_teachers(members) == [(passes[0], ()), (passes[1], (passes[0], passes[2]))]
     assert rgb_teachers(dataclasses.replace(cfg, rgb_teacher="ensemble")) == [(tmp_path / "ensemble", ())]
     assert member_runs(cfg, "rgb", 2) == [tmp_path / "rgb_student1", tmp_path / "rgb_student2"]
     assert member_runs(cfg, "rgb", 1) == [tmp_path / "rgb"]
     assert member_runs(cfg, "catcher", 3) == passes
     with pytest.raises(ValueError, match="PipelineConfig.rgb_students: .* has 3 members"):
         rgb_teachers(dataclasses.replace(cfg, rgb_students=((4,),)))
+    # member 0 is the merged pair itself
+    assert rgb_teachers(dataclasses.replace(cfg, rgb_students=((0,), (1, 0)))) == [
+        (tmp_path / "catcher", ()),
+        (passes[0], (tmp_path / "catcher",)),
+    ]
     with pytest.raises(ValueError, match="PipelineConfig.rgb_students must be one or more"):
-        dataclasses.replace(cfg, rgb_students=((0, 1),))
+        dataclasses.replace(cfg, rgb_students=((-1, 1),))
     import torch
 
     ens_ckpt = torch.load(tmp_path / "ensemble" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]

@@ -23,15 +23,16 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     mappo       (not run by default) `dydex train cpu --init-from prior`: human-regularised MAPPO
                 (lambda_reg 0.2 toward pi_star), critics warmed up first, a low initial sigma
     rgb         `dydex distill --teacher <rgb_teacher> --action-filter 0.5 0.35
-                --checkpoint-action-filter 0.5 0.35`: RGB students by DAgger from the geometric
-                pair, under its filters: from the catcher stage's passes, one from the first pass
-                alone and one from the three passes' mean action (`rgb_students`;
-                OUT/rgb_student<k>), and `dydex merge` of the two
+                --checkpoint-action-filter 0.5 0.35`: the RGB student by DAgger from the geometric
+                pair (the catcher stage's merge), under its filters, starting from its networks; the
+                encoder (`checkpoints/vision`) regresses the geometric features themselves, so the
+                start already reads its inputs. `rgb_students` can make several students, from the
+                merge's members, and merge them
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
 The shipped policies are the catcher stage's pair (`checkpoints/mappo_cpu_geometric`) and its
-RGB students' merge (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
+RGB student (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
 15 points of success, and their mean action is better than any of them (docs/results.md).
 MAPPO from the prior lost its successes within a few hundred iterations in every run measured,
 so it is a stage to run, not a default.
@@ -146,13 +147,14 @@ class PipelineConfig:
     """The RGB distillation (its teachers from OUT/<rgb_teacher>, `rgb_students`), on the objects
     the geometric pair learned on, under the filters its teacher acts and was last distilled under
     (the catcher stage's (0.5, 0.35))."""
-    rgb_students: tuple[tuple[int, ...], ...] = ((1,), (2, 1, 3))
-    """Where `rgb_teacher` is a merge (the catcher stage's), the RGB students by the members
-    (1-based) they learn from: the first the student's teacher, whose network it starts from, the
-    others its teacher ensemble (their mean action). Two or more students go in
-    OUT/rgb_student<k>, and OUT/rgb is their merge. Measured (docs/results.md): the students of
-    the first pass and of the three passes' mean, 88.4 / 79.2 and 92.8 / 78.5 % on seed 11, their
-    merge 92.1 / 79.4 %."""
+    rgb_students: tuple[tuple[int, ...], ...] = ((0,),)
+    """Where `rgb_teacher` is a merge (the catcher stage's), the RGB students by the members they
+    learn from (1-based; 0 the merged pair itself): the first the student's teacher, whose network
+    it starts from, the others its teacher ensemble (their mean action). Two or more students go
+    in OUT/rgb_student<k>, and OUT/rgb is their merge. Measured with the mask-target encoder
+    (docs/results.md): the students of the first pass and of the three passes' mean, 88.4 / 79.2
+    and 92.8 / 78.5 % on seed 11, their merge ((1,), (2, 1, 3)) 92.1 / 79.4 %; with the geometric
+    target, the merged pair's own student 95.6 / 83.8 % (seed 11, 432 episodes per split)."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -182,9 +184,9 @@ class PipelineConfig:
             raise ValueError(
                 f"PipelineConfig.mappo_time_budget_s must be > 0 s, got {self.mappo_time_budget_s}"
             )
-        if not self.rgb_students or any(not m or min(m) < 1 for m in self.rgb_students):
+        if not self.rgb_students or any(not m or min(m) < 0 for m in self.rgb_students):
             raise ValueError(
-                "PipelineConfig.rgb_students must be one or more non-empty tuples of members >= 1, "
+                "PipelineConfig.rgb_students must be one or more non-empty tuples of members >= 0, "
                 f"got {self.rgb_students}"
             )
         if self.eval_episodes < 1 or self.rgb_eval_episodes < 1:
@@ -335,8 +337,8 @@ def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
 
 def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:
     """Per RGB student, its teacher and teacher ensemble: where OUT/<rgb_teacher> is a merge (`dydex
-    merge`), its members by `rgb_students`, so that each student starts from a member's network
-    (its width); otherwise one student of OUT/<rgb_teacher>."""
+    merge`), its members by `rgb_students` (0: the merged pair itself), so that each student starts
+    from that network (its width); otherwise one student of OUT/<rgb_teacher>."""
     from dydex.eval.evaluate import run_config
 
     teacher = cfg.out / cfg.rgb_teacher
@@ -347,7 +349,8 @@ def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:
         raise ValueError(
             f"PipelineConfig.rgb_students: {teacher} has {len(members)} members, got {cfg.rgb_students}"
         )
-    return [(members[m[0] - 1], tuple(members[k - 1] for k in m[1:])) for m in cfg.rgb_students]
+    pick = [teacher, *members]  # 0: the merged pair itself
+    return [(pick[m[0]], tuple(pick[k] for k in m[1:])) for m in cfg.rgb_students]
 
 
 def stage_eval(cfg: PipelineConfig, out: Path) -> None:
