@@ -78,8 +78,9 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     merged = json.loads((tmp_path / "catcher" / "config.json").read_text())
     assert merged["merge"]["members"] == [str(p / "checkpoint.pt") for p in passes]
     assert merged["merge"]["kept"] == ["thrower"]  # the passes' one thrower, one member wide
-    # The RGB students would learn from the first pass, and from the passes' mean action starting
-    # from the second's network; a pair that is no merge teaches one student.
+    # By default one RGB student learns from the merge itself; listed members give one student
+    # each (the first its teacher and start, the rest its ensemble); a pair that is no merge
+    # teaches one student.
     assert rgb_teachers(cfg) == [(tmp_path / "catcher", ())]  # the default: the merge's own student
     members = dataclasses.replace(cfg, rgb_students=((1,), (2, 1, 3)))
     assert rgb_teachers(members) == [(passes[0], ()), (passes[1], (passes[0], passes[2]))]

@@ -16,6 +16,23 @@ TINY = EncoderConfig(channels=(8, 8, 16), hidden=16)
 FEW = RolloutDataConfig(envs_per_object=2, steps=6, render_every=1, segment_steps=2, toss_prob=1.0)
 
 
+def tiny_run(tmp_path, **overrides) -> PretrainConfig:
+    """A seconds-long pretraining run on the cube's rollout frames, cached under tmp_path."""
+    base = dict(
+        out=tmp_path,
+        resolution=32,
+        train_objects="cube",
+        data=FEW,
+        val_steps=3,
+        encoder=TINY,
+        lr=1e-3,
+        batch_size=8,
+        progress=False,
+        cache_dir=tmp_path / "cache",
+    )
+    return PretrainConfig(**{**base, **overrides})
+
+
 def test_rollout_frames_are_labelled_from_their_masks():
     frames = generate_frames("cube,sphere", FEW, resolution=32, seed=0)
     assert frames.images.shape == (4 * 6, 32, 32, 3) and frames.images.dtype == np.uint8
@@ -72,22 +89,8 @@ def test_mirroring_flips_x_of_seen_objects_only():
 
 
 def test_tiny_pretraining_run_writes_a_loadable_checkpoint(tmp_path, capsys):
-    cfg = PretrainConfig(
-        out=tmp_path,
-        run_name="tiny",
-        resolution=32,
-        train_objects="cube",
-        unseen_objects="capsule",
-        data=FEW,
-        val_steps=3,
-        encoder=TINY,
-        lr=1e-3,
-        batch_size=8,
-        max_steps=12,
-        eval_every=6,
-        log_every=3,
-        progress=False,
-        cache_dir=tmp_path / "cache",
+    cfg = tiny_run(
+        tmp_path, run_name="tiny", unseen_objects="capsule", max_steps=12, eval_every=6, log_every=3
     )
     path = pretrain(cfg)
     run = tmp_path / "tiny"
@@ -154,29 +157,10 @@ def test_mirroring_a_geometric_f_flips_its_centre_and_box():
 
 
 def test_a_geometric_target_run_fits_f_itself_and_can_start_from_a_mask_encoder(tmp_path):
-    common = dict(
-        out=tmp_path,
-        resolution=32,
-        train_objects="cube",
-        unseen_objects="",
-        data=FEW,
-        val_steps=3,
-        lr=1e-3,
-        batch_size=8,
-        max_steps=4,
-        eval_every=4,
-        log_every=2,
-        progress=False,
-        cache_dir=tmp_path / "cache",
-    )
-    mask_path = pretrain(PretrainConfig(run_name="mask", encoder=TINY, **common))
-    geo_cfg = PretrainConfig(
-        run_name="geo",
-        encoder=EncoderConfig(target="geometric"),
-        init_checkpoint=mask_path,
-        **common,
-    )
-    path = pretrain(geo_cfg)
+    common = dict(unseen_objects="", max_steps=4, eval_every=4, log_every=2)
+    mask_path = pretrain(tiny_run(tmp_path, run_name="mask", **common))
+    geo = EncoderConfig(target="geometric")
+    path = pretrain(tiny_run(tmp_path, run_name="geo", encoder=geo, init_checkpoint=mask_path, **common))
     model, meta = load_encoder(path)
     assert model.cfg == EncoderConfig(channels=(8, 8, 16), hidden=16, target="geometric")
     assert not any(k.startswith("head.") for k in model.state_dict())

@@ -176,14 +176,14 @@ def per_object_mse(
     model.train(was_training)
     targets = frames.targets(model.cfg.target)
     err = (pred - targets) ** 2  # (M, 3 or 8)
+    parts = TARGETS[model.cfg.target]
     out: dict[str, dict[str, float]] = {}
     groups = [(n, frames.object_index == k) for k, n in enumerate(frames.object_names)]
     for name, rows in [*groups, ("all", np.ones(len(frames), dtype=bool))]:
         if not rows.any():
             continue
         e = err[rows]
-        names = TARGETS[model.cfg.target]
-        row = {"mse": float(e.mean()), **{lbl: float(e[:, j].mean()) for j, lbl in enumerate(names)}}
+        row = {"mse": float(e.mean()), **{lbl: float(e[:, j].mean()) for j, lbl in enumerate(parts)}}
         row["frames"] = int(rows.sum())
         row["visible"] = float((frames.labels[rows, 0] > 0).mean())
         out[name] = row
