@@ -270,3 +270,19 @@ def test_feature_input_noise_is_on_the_features_alone_and_reaches_the_fit(tmp_pa
     assert not torch.equal(a["agents"]["thrower"][w], b["agents"]["thrower"][w])
     with pytest.raises(ValueError, match="ExpertDistillConfig.feature_input_noise must be >= 0"):
         _expert_cfg(tmp_path, 1, feature_input_noise=-0.1)
+
+
+def test_a_student_starts_from_a_merged_pair_with_its_widths(tmp_path):
+    merged = "checkpoints/mappo_cpu_geometric/checkpoint.pt"  # `dydex merge`: catcher 768 wide, thrower 256
+    cfg = _expert_cfg(tmp_path / "run", 1, agents=("catcher",), student_only=("thrower",), init_from=merged)
+    d = ExpertDistiller(cfg)
+    start = torch.load(merged, weights_only=False)["agents"]
+    for a, width in (("catcher", 768), ("thrower", 256)):
+        weights = d.student[a].state_dict()
+        assert weights["actor.net.0.weight"].shape[0] == width
+        for k, v in weights.items():
+            torch.testing.assert_close(v, start[a][k], rtol=0, atol=0)
+    (tmp_path / "bare").mkdir()
+    torch.save({"agents": start}, tmp_path / "bare" / "checkpoint.pt")
+    with pytest.raises(ValueError, match="no config.json beside"):
+        _expert_cfg(tmp_path, 1, init_from=tmp_path / "bare" / "checkpoint.pt")

@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 import torch
 
-from dydex.vision.data import DemoKeys, Frames, RolloutDataConfig, generate_frames, read_demo_frames
+from dydex.vision.data import (
+    DemoKeys,
+    Frames,
+    PolicyFramesConfig,
+    RolloutDataConfig,
+    generate_frames,
+    generate_policy_frames,
+    read_demo_frames,
+)
 from dydex.vision.encoder import EncoderConfig, load_encoder
 from dydex.vision.labels import mask_labels
 from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, evaluate, mirror_half, pretrain
@@ -174,3 +182,39 @@ def test_a_geometric_target_run_fits_f_itself_and_can_start_from_a_mask_encoder(
         EncoderConfig(target="depth")
     with pytest.raises(ValueError, match="EncoderConfig.feature_dim"):
         EncoderConfig(target="geometric", feature_dim=16)
+
+
+PAIR = "checkpoints/mappo_cpu_geometric"
+
+
+def test_policy_frames_follow_the_pairs_own_handover():
+    cfg = PolicyFramesConfig(checkpoint=PAIR, envs_per_object=2, steps=20, render_every=3)
+    frames = generate_policy_frames("cube,sphere", cfg, resolution=32, seed=0)
+    assert frames.images.shape == (4 * 20, 32, 32, 3) and frames.object_names == ["cube", "sphere"]
+    assert np.bincount(frames.object_index).tolist() == [40, 40]
+    f = frames.features.reshape(20, 4, 8)
+    # the pair's own episode: the object is in view throughout (the first minute of a handover)
+    # and its image centre travels from the thrower's side (right of the image, x_c > 0.5) leftward
+    assert np.all(f[:, :, 7] == 1)
+    assert np.all(f[0, :, 1] > 0.5) and np.all(f[-1, :, 1] < f[0, :, 1] - 0.1)
+    seen = frames.labels[:, 0] > 0
+    assert np.abs(frames.features[seen, 1:3] - frames.labels[seen, 1:3]).mean() < 0.04
+    again = generate_policy_frames("cube,sphere", cfg, resolution=32, seed=0)
+    assert np.array_equal(again.images, frames.images)
+    with pytest.raises(ValueError, match="PolicyFramesConfig.render_every"):
+        PolicyFramesConfig(checkpoint=PAIR, render_every=0)
+    with pytest.raises(ValueError, match="PolicyFramesConfig.checkpoint"):
+        generate_policy_frames("cube", PolicyFramesConfig(), resolution=32, seed=0)
+
+
+def test_a_run_with_policy_frames_fits_them_and_checks_them_on_a_held_out_seed(tmp_path):
+    policy = PolicyFramesConfig(checkpoint=PAIR, envs_per_object=1, steps=4)
+    geo = EncoderConfig(channels=(8, 8, 16), hidden=16, target="geometric")
+    common = dict(unseen_objects="", max_steps=4, eval_every=4, log_every=2, encoder=geo)
+    path = pretrain(tiny_run(tmp_path, run_name="pol", policy_frames=policy, **common))
+    _, meta = load_encoder(path)
+    assert meta["train_frames"] == 2 * 6 + 1 * 4  # the rollout frames, then the pair's
+    assert meta["results"]["val_policy"]["cube"]["frames"] == 1 * 3  # val_steps frames per env
+    header = (tmp_path / "pol" / "metrics.csv").read_text().splitlines()[0]
+    assert header == "step,time_s,images,train_mse,val_mse,val_policy_mse"
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 4  # rollouts and the pair's, fit and held out

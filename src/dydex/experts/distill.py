@@ -26,6 +26,7 @@ every round starts from its own seeded reset.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -108,7 +109,8 @@ class ExpertDistillConfig:
     """EnvConfig.averaged of the distillation env (and of the checkpoint's env): observation parts
     whose running average the students also see ("thrower.p_target", ...)."""
     hidden: tuple[int, ...] = (256, 256, 128)
-    """Hidden sizes of the student's actors (and critics): the cpu training profile's."""
+    """Hidden sizes of the student's actors (and critics): the cpu training profile's. With
+    `init_from`, the sizes of that checkpoint's networks instead (a `dydex merge` pair's too)."""
     init_std: float = 0.05
     """The student's sigma (normalised action units): MAPPO's exploration noise when it starts
     from this checkpoint."""
@@ -169,6 +171,10 @@ class ExpertDistillConfig:
         check_agents("ExpertDistillConfig.invert_filter", self.invert_filter)
         if self.init_from is not None and not Path(self.init_from).is_file():
             raise ValueError(f"ExpertDistillConfig.init_from: no such checkpoint file {self.init_from}")
+        if self.init_from is not None and not (Path(self.init_from).parent / "config.json").is_file():
+            raise ValueError(
+                f"ExpertDistillConfig.init_from: no config.json beside {self.init_from} (its networks' sizes)"
+            )
         if not 0.0 <= self.follow_through <= 1.0:
             raise ValueError(
                 f"ExpertDistillConfig.follow_through must be in [0, 1], got {self.follow_through}"
@@ -211,6 +217,10 @@ class ExpertDistiller(DAgger):
         self.takeover = np.zeros(cfg.num_envs, dtype=bool)
         """Per env, whether the thrower's student takes over after this episode's release."""
         algo = MAPPOConfig(hidden=cfg.hidden, init_std=cfg.init_std, lambda_reg=0.0)
+        if cfg.init_from is not None:  # the start's widths, per agent (a merged pair's differ)
+            start = json.loads((Path(cfg.init_from).parent / "config.json").read_text())["algo"]
+            widths = {k: tuple(v) for k, v in start.get("agent_hidden", {}).items()}
+            algo = replace(algo, hidden=tuple(start["hidden"]), agent_hidden=widths)
         state_dim = self.env.state_space.shape[0]
         self.student = {
             a: Agent(

@@ -10,12 +10,18 @@ all in view. The env's own failures reset envs as usual (a fresh grasp, fresh ra
 Every rendered frame keeps (image, mask labels, object index, the geometric source's f of the
 frame's state).
 
+A trained pair's own handovers (`generate_policy_frames`): the pair's mean actions drive its run's
+env (randomisation on), and every `render_every`-th control step is rendered and labelled the same
+way, so that the frames show the states an RGB policy acting like that pair meets: the object in
+the thrower's hand during the wind-up, in flight, and settling in the catcher's.
+
 Demonstrations (`read_demo_frames`). The demos dataset stores per-step head-camera RGB and object
 masks per episode; the keys are configurable (see `DemoKeys`), masks are nonzero on the object.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,6 +171,63 @@ def place_in_view(env, rng: np.random.Generator, env_ids: np.ndarray, cfg: Rollo
         g.sim.forward(local_ids)
 
 
+@dataclass(frozen=True)
+class PolicyFramesConfig:
+    """Frames of a trained pair's own handovers, added to the rollout frames (off without a checkpoint)."""
+
+    checkpoint: Path | None = None
+    """The pair (a run directory or committed checkpoint, as `dydex eval --checkpoint`) whose mean
+    actions drive the rollouts, in its run's env; None: no such frames."""
+    envs_per_object: int = 18
+    """Parallel envs per object."""
+    steps: int = 60
+    """Rendered frames per env."""
+    render_every: int = 3
+    """Control steps per rendered frame (3: 60 frames span one 3 s episode)."""
+    num_threads: int = 1
+    """Physics threads."""
+
+    def __post_init__(self) -> None:
+        for name in ("envs_per_object", "steps", "render_every", "num_threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PolicyFramesConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+def _record(
+    env, resolution: int, steps: int, every: int, advance: Callable[[], None], desc: str, progress: bool
+) -> Frames:
+    """Render and label `env` every `every` calls of `advance` (one control step each),
+    `steps` times. Returns steps x num_envs frames in step-major order."""
+    camera = HeadCamera(env, RenderConfig(width=resolution, height=resolution, camera=env.scene.robot.camera))
+    try:
+        n = env.num_envs
+        images = np.empty((steps, n, resolution, resolution, 3), dtype=np.uint8)
+        labels = np.empty((steps, n, 3), dtype=np.float32)
+        features = np.empty((steps, n, FEATURE_DIM), dtype=np.float32)
+        ticks = range(steps)
+        if progress:
+            from tqdm import tqdm
+
+            ticks = tqdm(ticks, desc=desc, unit="step", leave=False)
+        for t in ticks:
+            for _ in range(every):
+                advance()
+            rgb, mask = camera.render(env)
+            images[t] = rgb
+            labels[t] = mask_labels(mask)
+            features[t] = env.geometric_features(env)
+    finally:
+        camera.close()
+    names = [o.name for o in env.objects]
+    return Frames(
+        images.reshape(-1, resolution, resolution, 3),
+        labels.reshape(-1, 3),
+        np.tile(env.object_index, steps),
+        names,
+        features.reshape(-1, FEATURE_DIM),
+    )
+
+
 def generate_frames(
     objects: str,
     cfg: RolloutDataConfig,
@@ -196,47 +259,62 @@ def generate_frames(
     )
     env = HandoverEnv(env_cfg, seed=seed)
     rng = np.random.default_rng(seed + 7_919)
-    camera = HeadCamera(env, RenderConfig(width=resolution, height=resolution, camera=env.scene.robot.camera))
     try:
         env.reset(seed=seed)
-        hold = env.hold_action()
-        n = env.num_envs
-        images = np.empty((cfg.steps, n, resolution, resolution, 3), dtype=np.uint8)
-        labels = np.empty((cfg.steps, n, 3), dtype=np.float32)
-        features = np.empty((cfg.steps, n, FEATURE_DIM), dtype=np.float32)
-        steps = range(cfg.steps)
-        if progress:
-            from tqdm import tqdm
+        hold, n, control_step = env.hold_action(), env.num_envs, 0
 
-            steps = tqdm(steps, desc=f"frames {objects} @ {resolution}px", unit="step", leave=False)
-        control_step = 0
-        for t in steps:
-            for _ in range(cfg.render_every):
-                actions = {}
-                for a in AGENTS:
-                    act = hold[a].copy()
-                    act[:, :7] += rng.normal(0.0, cfg.action_std, size=(n, 7))
-                    actions[a] = np.clip(act, -1.0, 1.0)
-                env.step(actions)
-                # Placed after the step, so that a frame can show it out of view (the next
-                # step's out-of-view failure then resets that env).
-                if control_step % cfg.segment_steps == 0:
-                    place_in_view(env, rng, np.flatnonzero(rng.random(n) < cfg.toss_prob), cfg)
-                control_step += 1
-            rgb, mask = camera.render(env)
-            images[t] = rgb
-            labels[t] = mask_labels(mask)
-            features[t] = env.geometric_features(env)
-        obj = np.tile(env.object_index, cfg.steps)
-        return Frames(
-            images.reshape(-1, resolution, resolution, 3),
-            labels.reshape(-1, 3),
-            obj,
-            names,
-            features.reshape(-1, FEATURE_DIM),
-        )
+        def advance() -> None:
+            nonlocal control_step
+            actions = {}
+            for a in AGENTS:
+                act = hold[a].copy()
+                act[:, :7] += rng.normal(0.0, cfg.action_std, size=(n, 7))
+                actions[a] = np.clip(act, -1.0, 1.0)
+            env.step(actions)
+            # Placed after the step, so that a frame can show it out of view (the next step's
+            # out-of-view failure then resets that env).
+            if control_step % cfg.segment_steps == 0:
+                place_in_view(env, rng, np.flatnonzero(rng.random(n) < cfg.toss_prob), cfg)
+            control_step += 1
+
+        desc = f"frames {objects} @ {resolution}px"
+        return _record(env, resolution, cfg.steps, cfg.render_every, advance, desc, progress)
     finally:
-        camera.close()
+        env.close()
+
+
+def generate_policy_frames(
+    objects: str, cfg: PolicyFramesConfig, resolution: int, seed: int, progress: bool = False
+) -> Frames:
+    """Let the pair of `cfg.checkpoint` hand `objects` over (its means, its run's env with
+    randomisation on, episodes restarting as they end) and label every rendered frame.
+
+    Returns cfg.steps x envs frames, in step-major order.
+    """
+    from dydex.envs import HandoverEnv
+    from dydex.eval.evaluate import PolicyPair, run_env_config
+
+    if cfg.checkpoint is None:
+        raise ValueError("PolicyFramesConfig.checkpoint is None: name the pair whose handovers to render")
+    names = [o.name for o in resolve_objects(objects)]
+    env_cfg = run_env_config(
+        Path(cfg.checkpoint),
+        num_envs=cfg.envs_per_object * len(names),
+        objects=",".join(names),
+        num_threads=cfg.num_threads,
+    )
+    env = HandoverEnv(env_cfg, seed=seed)
+    try:
+        pair = PolicyPair(Path(cfg.checkpoint), env)
+        obs = env.reset(seed=seed)
+
+        def advance() -> None:
+            nonlocal obs
+            obs = env.step(pair.act(env, obs)[0])[0]
+
+        desc = f"policy frames {objects} @ {resolution}px"
+        return _record(env, resolution, cfg.steps, cfg.render_every, advance, desc, progress)
+    finally:
         env.close()
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import json
 import time
@@ -25,7 +26,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dydex.vision.data import DemoKeys, Frames, RolloutDataConfig, generate_frames, read_demo_frames
+from dydex.vision.data import (
+    DemoKeys,
+    Frames,
+    PolicyFramesConfig,
+    RolloutDataConfig,
+    generate_frames,
+    generate_policy_frames,
+    read_demo_frames,
+)
 from dydex.vision.encoder import (
     EncoderConfig,
     VisionEncoder,
@@ -56,8 +65,11 @@ class PretrainConfig:
     """Objects only evaluated (generalisation); empty to skip."""
     data: RolloutDataConfig = field(default_factory=RolloutDataConfig)
     """Rollouts that generate the training frames."""
+    policy_frames: PolicyFramesConfig = field(default_factory=PolicyFramesConfig)
+    """Frames of a trained pair's own handovers on the training objects, fitted beside the rollout
+    frames and checked on a held-out seed (`val_policy`); off without a checkpoint."""
     val_steps: int = 40
-    """Control steps of the held-out rollouts (val and unseen), per env."""
+    """Rendered frames per env of the held-out rollouts (val, val_policy and unseen)."""
     dataset: Path | None = None
     """A demos HDF5 to read frames from instead of generating them: split by object as above, and
     the training objects' episodes into fit / val (every 5th episode of an object)."""
@@ -105,6 +117,30 @@ class PretrainConfig:
             raise ValueError(f"PretrainConfig.time_budget_s must be >= 0 s, got {self.time_budget_s}")
 
 
+def _cached(cfg: PretrainConfig, key: list, make) -> Frames:
+    """`make()`, kept in `cfg.cache_dir` (if set) under a digest of `key` and read back from there."""
+    if cfg.cache_dir is None:
+        return make()
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    cache = Path(cfg.cache_dir) / f"frames_{cfg.resolution}px_{digest}.npz"
+    if cache.exists():
+        with np.load(cache) as z:
+            features = z["features"] if "features" in z else None
+            names = [str(n) for n in z["object_names"]]
+            return Frames(z["images"], z["labels"], z["object_index"], names, features)
+    frames = make()
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        cache,
+        images=frames.images,
+        labels=frames.labels,
+        object_index=frames.object_index,
+        object_names=np.array(frames.object_names),
+        features=frames.features,
+    )
+    return frames
+
+
 def _frames(cfg: PretrainConfig, objects: str, steps: int, seed: int, part: str = "all") -> Frames:
     """Frames of `objects`: from the dataset's `part` of episodes, or from rollouts seeded `seed`."""
     if cfg.dataset is not None:
@@ -113,28 +149,21 @@ def _frames(cfg: PretrainConfig, objects: str, steps: int, seed: int, part: str 
         names = [o.name for o in resolve_objects(objects)]
         return read_demo_frames(cfg.dataset, cfg.dataset_keys, names, part=part)
     data = dataclasses.replace(cfg.data, steps=steps)
-    cache = None
-    if cfg.cache_dir is not None:
-        key = json.dumps([objects, cfg.resolution, seed, jsonable(data)], sort_keys=True)
-        digest = hashlib.sha1(key.encode()).hexdigest()[:16]
-        cache = Path(cfg.cache_dir) / f"frames_{cfg.resolution}px_{digest}.npz"
-        if cache.exists():
-            with np.load(cache) as z:
-                features = z["features"] if "features" in z else None
-                names = [str(n) for n in z["object_names"]]
-                return Frames(z["images"], z["labels"], z["object_index"], names, features)
-    frames = generate_frames(objects, data, cfg.resolution, seed, progress=cfg.progress)
-    if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            cache,
-            images=frames.images,
-            labels=frames.labels,
-            object_index=frames.object_index,
-            object_names=np.array(frames.object_names),
-            features=frames.features,
-        )
-    return frames
+    key = [objects, cfg.resolution, seed, jsonable(data)]
+    make = functools.partial(generate_frames, objects, data, cfg.resolution, seed, cfg.progress)
+    return _cached(cfg, key, make)
+
+
+def _policy_frames(cfg: PretrainConfig, steps: int, seed: int) -> Frames:
+    """Frames of the `policy_frames` pair's handovers of the training objects, seeded `seed`."""
+    from dydex.eval.evaluate import checkpoint_file
+
+    data = dataclasses.replace(cfg.policy_frames, steps=steps)
+    weights = hashlib.sha1(checkpoint_file(Path(data.checkpoint)).read_bytes()).hexdigest()
+    key = ["policy", cfg.train_objects, cfg.resolution, seed, jsonable(data), weights]
+    objects = cfg.train_objects
+    make = functools.partial(generate_policy_frames, objects, data, cfg.resolution, seed, cfg.progress)
+    return _cached(cfg, key, make)
 
 
 def mirror_half(
@@ -227,6 +256,9 @@ def pretrain(cfg: PretrainConfig) -> Path:
     t0 = time.perf_counter()
     train = _frames(cfg, cfg.train_objects, cfg.data.steps, cfg.seed, part="fit")
     held_out = {"val": _frames(cfg, cfg.train_objects, cfg.val_steps, cfg.seed + 1, part="held_out")}
+    if cfg.policy_frames.checkpoint is not None:
+        train = Frames.concat([train, _policy_frames(cfg, cfg.policy_frames.steps, cfg.seed)])
+        held_out["val_policy"] = _policy_frames(cfg, cfg.val_steps, cfg.seed + 1)
     if cfg.unseen_objects:
         held_out["unseen"] = _frames(cfg, cfg.unseen_objects, cfg.val_steps, cfg.seed + 2)
     data_s = time.perf_counter() - t0
@@ -250,7 +282,7 @@ def pretrain(cfg: PretrainConfig) -> Path:
     writer = SummaryWriter(str(run_dir))
     csv_file = (run_dir / "metrics.csv").open("w", newline="")
     log = csv.writer(csv_file)
-    log.writerow(["step", "time_s", "images", "train_mse", "val_mse", "unseen_mse"])
+    log.writerow(["step", "time_s", "images", "train_mse", *(f"{s}_mse" for s in held_out)])
     bar = tqdm(total=cfg.max_steps, desc="pretrain", unit="step", disable=not cfg.progress)
     start, running, step = time.perf_counter(), [], 0
     try:
@@ -280,16 +312,8 @@ def pretrain(cfg: PretrainConfig) -> Path:
                         writer.add_scalar(f"eval/{s}_mse", v, step)
                     bar.set_postfix(train=f"{train_mse:.2e}", **{s: f"{v:.2e}" for s, v in held.items()})
                 elapsed = time.perf_counter() - start
-                log.writerow(
-                    [
-                        step,
-                        f"{elapsed:.2f}",
-                        step * cfg.batch_size,
-                        train_mse,
-                        held.get("val", ""),
-                        held.get("unseen", ""),
-                    ]
-                )
+                held_row = [held.get(s, "") for s in held_out]
+                log.writerow([step, f"{elapsed:.2f}", step * cfg.batch_size, train_mse, *held_row])
                 csv_file.flush()
     finally:
         bar.close()
