@@ -55,6 +55,14 @@ def run_config(checkpoint: Path) -> dict:
     return json.loads((checkpoint_file(checkpoint).parent / "config.json").read_text())
 
 
+def network_sizes(checkpoint: Path) -> dict:
+    """The hidden sizes a run's networks were built with (its config.json's): MAPPOConfig's
+    `hidden` and, where an agent's differ (a `dydex merge` pair's), `agent_hidden`."""
+    algo = run_config(checkpoint)["algo"]
+    sizes = {a: tuple(h) for a, h in algo.get("agent_hidden", {}).items()}
+    return {"hidden": tuple(algo["hidden"]), "agent_hidden": sizes}
+
+
 def load_algorithm(checkpoint: Path, env: HandoverEnv):
     """The learner of a training checkpoint for `env`, rebuilt by the name the checkpoint records
     (older ones: their config.json's `algo.algo`) with the run's network sizes. Returns (algorithm,
@@ -66,8 +74,7 @@ def load_algorithm(checkpoint: Path, env: HandoverEnv):
     blob = load(file)
     require_keys(blob, ("agents",), file)
     name = blob.get("algorithm", run_cfg["algo"]["algo"])
-    sizes = {a: tuple(h) for a, h in run_cfg["algo"].get("agent_hidden", {}).items()}
-    cfg = MAPPOConfig(hidden=tuple(run_cfg["algo"]["hidden"]), agent_hidden=sizes, algo=name, lambda_reg=0.0)
+    cfg = MAPPOConfig(**network_sizes(file), algo=name, lambda_reg=0.0)
     view = learning_env(name, env)
     algorithm = make_algorithm(name, view, cfg)
     if set(blob["agents"]) != set(view.possible_agents):

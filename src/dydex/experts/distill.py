@@ -26,7 +26,6 @@ every round starts from its own seeded reset.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -218,9 +217,9 @@ class ExpertDistiller(DAgger):
         """Per env, whether the thrower's student takes over after this episode's release."""
         algo = MAPPOConfig(hidden=cfg.hidden, init_std=cfg.init_std, lambda_reg=0.0)
         if cfg.init_from is not None:  # the start's widths, per agent (a merged pair's differ)
-            start = json.loads((Path(cfg.init_from).parent / "config.json").read_text())["algo"]
-            widths = {k: tuple(v) for k, v in start.get("agent_hidden", {}).items()}
-            algo = replace(algo, hidden=tuple(start["hidden"]), agent_hidden=widths)
+            from dydex.eval.evaluate import network_sizes
+
+            algo = replace(algo, **network_sizes(Path(cfg.init_from)))
         state_dim = self.env.state_space.shape[0]
         self.student = {
             a: Agent(
