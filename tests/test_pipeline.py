@@ -9,7 +9,15 @@ import pytest
 
 from dydex.demos.scripted import ScriptedThrowerConfig
 from dydex.experts.distill import ExpertDistillConfig
-from dydex.pipeline import PipelineConfig, mappo_config, member_runs, pipeline, prior_runs, rgb_teachers
+from dydex.pipeline import (
+    PipelineConfig,
+    catcher_runs,
+    mappo_config,
+    member_runs,
+    pipeline,
+    prior_runs,
+    rgb_teachers,
+)
 from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.config import load_run_config
 from dydex.rl.distill import DistillConfig
@@ -75,15 +83,36 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     ]
     assert [r["seed"] for r in runs] == [0, 0, 1]
     assert all(r["agents"] == ["catcher"] and r["student_only"] == ["thrower"] for r in runs)
-    merged = json.loads((tmp_path / "catcher" / "config.json").read_text())
+    base = tmp_path / "catcher_passes"
+    merged = json.loads((base / "config.json").read_text())
     assert merged["merge"]["members"] == [str(p / "checkpoint.pt") for p in passes]
     assert merged["merge"]["kept"] == ["thrower"]  # the passes' one thrower, one member wide
+    # Two polishing passes from the passes' merge, at the polishing learning rates and their own
+    # seeds; the stage's pair is the merge of the passes' merge and them.
+    polish = [tmp_path / f"catcher_polish{k}" for k in (1, 2)]
+    runs = [json.loads((p / "config.json").read_text())["distill"] for p in polish]
+    assert [r["init_from"] for r in runs] == [str(base / "checkpoint.pt")] * 2
+    assert [(r["seed"], r["lr"], r["lr_final"]) for r in runs] == [(2, 1e-4, 1e-5), (3, 1e-4, 1e-5)]
+    assert all(r["agents"] == ["catcher"] and r["student_only"] == ["thrower"] for r in runs)
+    final = json.loads((tmp_path / "catcher" / "config.json").read_text())["merge"]
+    assert final["members"] == [str(p / "checkpoint.pt") for p in (base, *polish)]
+    assert final["kept"] == ["thrower"]
+    assert catcher_runs(dataclasses.replace(cfg, catcher_polish_seeds=())) == (
+        passes,
+        tmp_path / "catcher",
+        [],
+    )
+    assert catcher_runs(dataclasses.replace(cfg, catcher_seeds=(0,))) == (
+        [passes[0]],
+        passes[0],
+        polish,
+    )
     # By default one RGB student learns from the merge itself; listed members give one student
     # each (the first its teacher and start, the rest its ensemble); a pair that is no merge
     # teaches one student.
     assert rgb_teachers(cfg) == [(tmp_path / "catcher", ())]  # the default: the merge's own student
     members = dataclasses.replace(cfg, rgb_students=((1,), (2, 1, 3)))
-    assert rgb_teachers(members) == [(passes[0], ()), (passes[1], (passes[0], passes[2]))]
+    assert rgb_teachers(members) == [(base, ()), (polish[0], (base, polish[1]))]
     assert rgb_teachers(dataclasses.replace(cfg, rgb_teacher="ensemble")) == [(tmp_path / "ensemble", ())]
     assert member_runs(cfg, "rgb", 2) == [tmp_path / "rgb_student1", tmp_path / "rgb_student2"]
     assert member_runs(cfg, "rgb", 1) == [tmp_path / "rgb"]
@@ -93,7 +122,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     # member 0 is the merged pair itself
     assert rgb_teachers(dataclasses.replace(cfg, rgb_students=((0,), (1, 0)))) == [
         (tmp_path / "catcher", ()),
-        (passes[0], (tmp_path / "catcher",)),
+        (base, (tmp_path / "catcher",)),
     ]
     with pytest.raises(ValueError, match="PipelineConfig.rgb_students must be one or more"):
         dataclasses.replace(cfg, rgb_students=((-1, 1),))
@@ -101,7 +130,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
 
     ens_ckpt = torch.load(tmp_path / "ensemble" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
     actor = [k for k in ens_ckpt if k.startswith("actor.")]
-    for p in passes:
+    for p in (*passes, *polish):
         pass_ckpt = torch.load(p / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
         assert actor and all(torch.equal(ens_ckpt[k], pass_ckpt[k]) for k in actor)
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
@@ -132,6 +161,10 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, prior_objects=())
     with pytest.raises(ValueError, match="PipelineConfig.catcher_seeds"):
         PipelineConfig(out=tmp_path, catcher_seeds=())
+    with pytest.raises(ValueError, match="PipelineConfig.catcher_polish_seeds"):
+        PipelineConfig(out=tmp_path, catcher_polish_seeds=(-1,))
+    with pytest.raises(ValueError, match=r"PipelineConfig.catcher_polish_lr .* got \(1e-05, 0.0001\)"):
+        PipelineConfig(out=tmp_path, catcher_polish_lr=(1e-5, 1e-4))
 
 
 def test_unknown_stage_is_refused(tmp_path):

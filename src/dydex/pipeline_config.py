@@ -1,0 +1,168 @@
+"""`dydex pipeline`'s configuration: its stages and each stage's settings (`dydex.pipeline` runs them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dydex.experts.distill import ExpertDistillConfig
+from dydex.policies.human_dagger import BCDaggerConfig
+from dydex.rl.distill import DistillConfig
+
+STAGES = ("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "eval")
+DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "catcher", "rgb", "eval")
+PAIRS = ("prior", "ensemble", "catcher", "mappo")
+"""The stages whose output is a geometric pair."""
+
+
+@dataclass
+class PipelineConfig:
+    """Reproduce the shipped policies: pi*, the experts' prior, MAPPO, the RGB student, evaluation."""
+
+    out: Path = Path("runs/pipeline")
+    """Folder of every stage's output (`OUT/<stage>`) and of pipeline.json."""
+    stages: tuple[str, ...] = DEFAULT_STAGES
+    """Stages to run, in order (a stage needs the earlier ones' outputs): any of `STAGES`."""
+    rgb_teacher: str = "catcher"
+    """The geometric pair the RGB students learn from: one of `PAIRS`."""
+    geometric: str = "catcher"
+    """The geometric pair the eval stage measures (the shipped one): one of `PAIRS`."""
+    seed: int = 0
+    """Seed of every stage."""
+    pi_star: BCDaggerConfig = field(default_factory=BCDaggerConfig)
+    """pi*'s training (its `out` is OUT/pi_star)."""
+    prior: ExpertDistillConfig = field(default_factory=ExpertDistillConfig)
+    """The experts' distillation (its `out` is OUT/prior)."""
+    prior_seeds: int = 5
+    """Priors distilled on each of `prior_objects`, with seeds seed, seed + 1, ...: the ensemble
+    stage's teachers. Measured (docs/results.md), their mean action with the thrower's filter:
+    3 priors 81.0 %, 5 86.1 %, 7 89.8 % success; the pair distilled from 7 was no better than from
+    5 (87.1 against 89.0 %)."""
+    prior_objects: tuple[str, ...] = ("train_sized", "train")
+    """The object sets the priors are distilled on (`prior.objects`), `prior_seeds` on each: the
+    first set's in OUT/prior and OUT/prior_seed<k>, another set's in OUT/prior_<set>_seed<k>. The
+    training objects with their larger copies ("train_sized", docs/objects.md) and the training
+    objects alone. Measured (docs/results.md, training / unseen objects): five on "train" gave a
+    pair at 90.6 / 76.0 %, and adding five on "train_sized" 90.4 / 79.8 %; this recipe run from
+    nothing, its "train" priors from another run of the same command, 91.1 / 75.7 %."""
+    ensemble: DistillConfig = field(
+        default_factory=lambda: DistillConfig(
+            feature_source="geometric",
+            objects="train_sized",
+            num_envs=48,
+            rounds=20,
+            action_filter=(0.5, 0.5),
+            checkpoint_action_filter=(0.5, 0.35),
+        )
+    )
+    """The priors' ensemble into one geometric pair (its teachers are the priors, `out` OUT/ensemble),
+    on the training objects and their larger copies (2 envs each). Its thrower's arm commands pass
+    the 0.5 filter the catcher's do: the observation noise shakes a memoryless thrower's commands,
+    and the filter took its success with the privileged catcher from 74.5 to 90.7 % (docs/results.md).
+    The pair then acts with the catcher's filter at 0.35 (`checkpoint_action_filter`): chosen on
+    seed 11 (92.8 against 89.6 % on the training objects, 82.9 against 82.6 % on the unseen ones)
+    and measured on the evaluation seeds at 92.4 / 80.8 % against 90.4 / 79.8 %."""
+    catcher: ExpertDistillConfig = field(
+        default_factory=lambda: ExpertDistillConfig(
+            agents=("catcher",), objects="train_sized", action_filter=(0.5, 0.35)
+        )
+    )
+    """The ensemble's catcher distilled again from the privileged catcher, on the throws of the
+    ensemble's own thrower, which it keeps (`student_only`; `init_from` OUT/ensemble, `out` the
+    passes of `catcher_seeds`), in the env the pair acts in. The priors' catchers only ever saw the experts'
+    throws. Measured (seed 11, docs/results.md): 96.3 / 83.1 % against the ensemble's 92.8 / 82.9 %."""
+    catcher_seeds: tuple[int, ...] = (0, 0, 1)
+    """The catcher stage's passes, by their seeds (added to `seed`), each from the one before
+    (`init_from`; the first from the ensemble), in OUT/catcher_pass<k>. OUT/catcher is their merge
+    (`dydex merge`: one network that acts with their mean action), or the one pass's pair.
+    Measured (seed 11, docs/results.md): the three passes alone 96.3 / 83.1, 95.4 / 88.0 and
+    95.6 / 80.3 %, their mean action 97.2 / 87.3 %."""
+    catcher_polish_seeds: tuple[int, ...] = (2, 3)
+    """Passes from the catcher passes' pair (OUT/catcher_passes, their merge, or the one pass) at
+    the learning rates `catcher_polish_lr`, one per seed (added to `seed`), in
+    OUT/catcher_polish<k>; OUT/catcher is the merge of that pair and these (the mean action of all
+    of them). Empty: OUT/catcher is the passes' pair. Measured (docs/results.md, study 8; seeds
+    11-13, 1,296 episodes per split): the three passes' merge 96.8 / 84.6 %, with the two polishing
+    passes 97.5 / 88.0 %."""
+    catcher_polish_lr: tuple[float, float] = (1e-4, 1e-5)
+    """The polishing passes' learning rate at the start and the end of each round (the catcher
+    stage's are 1e-3 and 1e-4)."""
+    mappo_time_budget_s: float = 3600.0
+    """Wall-clock of the MAPPO stage, seconds (summed over resumes)."""
+    mappo_critic_warmup: int = 20
+    """Iterations in which only the critics learn."""
+    mappo_init_std: float = 0.01
+    """The actors' sigma when MAPPO starts (`MAPPOConfig.warm_start_std`). Measured: at the prior's
+    0.05 the exploration noise alone took the prior pair from 57 % to 0-5 % success (docs/results.md)."""
+    mappo_lr: float = 1e-4
+    """MAPPO's learning rate (the paper's; the cpu profile's 3e-4 is for a start from scratch)."""
+    mappo_num_envs: int = 64
+    """Parallel envs of the MAPPO stage (the cpu profile's)."""
+    mappo_iterations: int = 20000
+    """Most MAPPO iterations (the time budget usually ends the stage first)."""
+    rgb: DistillConfig = field(
+        default_factory=lambda: DistillConfig(
+            rounds=12,
+            objects="train_sized",
+            num_envs=48,
+            action_filter=(0.5, 0.35),
+            checkpoint_action_filter=(0.5, 0.35),
+        )
+    )
+    """The RGB distillation (its teachers from OUT/<rgb_teacher>, `rgb_students`), on the objects
+    the geometric pair learned on, under the filters its teacher acts and was last distilled under
+    (the catcher stage's (0.5, 0.35))."""
+    rgb_students: tuple[tuple[int, ...], ...] = ((0,),)
+    """Where `rgb_teacher` is a merge (the catcher stage's), the RGB students by the members they
+    learn from (1-based; 0 the merged pair itself): the first the student's teacher, whose network
+    it starts from, the others its teacher ensemble (their mean action). Two or more students go
+    in OUT/rgb_student<k>, and OUT/rgb is their merge. Measured with the mask-target encoder
+    (docs/results.md): the students of the first pass and of the three passes' mean, 88.4 / 79.2
+    and 92.8 / 78.5 % on seed 11, their merge ((1,), (2, 1, 3)) 92.1 / 79.4 %; with the geometric
+    target, the merged pair's own student 95.6 / 83.8 % (seed 11, 432 episodes per split)."""
+    eval_episodes: int = 200
+    """Episodes per object of the geometric pair's evaluation."""
+    rgb_eval_episodes: int = 100
+    """Episodes per object of the RGB pair's evaluation."""
+
+    def __post_init__(self) -> None:
+        for name in ("rgb_teacher", "geometric"):
+            if getattr(self, name) not in PAIRS:
+                raise ValueError(f"PipelineConfig.{name} must be one of {PAIRS}, got {getattr(self, name)!r}")
+        if not self.catcher_seeds or min(self.catcher_seeds) < 0:
+            raise ValueError(
+                f"PipelineConfig.catcher_seeds must be one or more seeds >= 0, got {self.catcher_seeds}"
+            )
+        if min(self.catcher_polish_seeds, default=0) < 0:
+            raise ValueError(
+                f"PipelineConfig.catcher_polish_seeds must be seeds >= 0, got {self.catcher_polish_seeds}"
+            )
+        lr, lr_final = self.catcher_polish_lr
+        if not 0 < lr_final <= lr:
+            raise ValueError(
+                "PipelineConfig.catcher_polish_lr must be (lr, lr_final) with 0 < lr_final <= lr, "
+                f"got {self.catcher_polish_lr}"
+            )
+        if self.prior_seeds < 1:
+            raise ValueError(f"PipelineConfig.prior_seeds must be >= 1, got {self.prior_seeds}")
+        if not self.prior_objects or len(set(self.prior_objects)) != len(self.prior_objects):
+            raise ValueError(
+                "PipelineConfig.prior_objects must be one or more distinct object sets, "
+                f"got {self.prior_objects}"
+            )
+        unknown = [s for s in self.stages if s not in STAGES]
+        if unknown:
+            raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
+        if self.seed < 0:
+            raise ValueError(f"PipelineConfig.seed must be >= 0, got {self.seed}")
+        if self.mappo_time_budget_s <= 0:
+            raise ValueError(
+                f"PipelineConfig.mappo_time_budget_s must be > 0 s, got {self.mappo_time_budget_s}"
+            )
+        if not self.rgb_students or any(not m or min(m) < 0 for m in self.rgb_students):
+            raise ValueError(
+                "PipelineConfig.rgb_students must be one or more non-empty tuples of members >= 0, "
+                f"got {self.rgb_students}"
+            )
+        if self.eval_episodes < 1 or self.rgb_eval_episodes < 1:
+            raise ValueError("PipelineConfig.eval_episodes and rgb_eval_episodes must be >= 1")
