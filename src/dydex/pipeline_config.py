@@ -73,8 +73,9 @@ class PipelineConfig:
     throws. Measured (seed 11, docs/results.md): 96.3 / 83.1 % against the ensemble's 92.8 / 82.9 %."""
     catcher_seeds: tuple[int, ...] = (0, 0, 1)
     """The catcher stage's passes, by their seeds (added to `seed`), each from the one before
-    (`init_from`; the first from the ensemble), in OUT/catcher_pass<k>. OUT/catcher is their merge
-    (`dydex merge`: one network that acts with their mean action), or the one pass's pair.
+    (`init_from`; the first from the ensemble), in OUT/catcher_pass<k>. OUT/catcher_passes is their
+    merge (`dydex merge`: one network that acts with their mean action), OUT/catcher itself without
+    polishing passes; one pass is its own pair (OUT/catcher_pass1, or OUT/catcher without them).
     Measured (seed 11, docs/results.md): the three passes alone 96.3 / 83.1, 95.4 / 88.0 and
     95.6 / 80.3 %, their mean action 97.2 / 87.3 %."""
     catcher_polish_seeds: tuple[int, ...] = (2, 3)
