@@ -109,8 +109,8 @@ def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
     from dydex.policies.ensemble import MergeConfig, merge
 
     passes, base, polish = catcher_runs(cfg)
-    init = cfg.out / "ensemble"
-    for run, seed in zip(passes, cfg.catcher_seeds, strict=True):
+
+    def catcher_pass(run: Path, init: Path, seed: int, **changes) -> None:
         distill_experts(
             dataclasses.replace(
                 cfg.catcher,
@@ -118,24 +118,19 @@ def stage_catcher(cfg: PipelineConfig, out: Path) -> None:
                 init_from=init / "checkpoint.pt",
                 out=run,
                 seed=cfg.seed + seed,
+                **changes,
             )
         )
+
+    init = cfg.out / "ensemble"
+    for run, seed in zip(passes, cfg.catcher_seeds, strict=True):
+        catcher_pass(run, init, seed)
         init = run
     if len(passes) > 1:
         merge(MergeConfig(checkpoints=tuple(passes), out=base))
     lr, lr_final = cfg.catcher_polish_lr
     for run, seed in zip(polish, cfg.catcher_polish_seeds, strict=True):
-        distill_experts(
-            dataclasses.replace(
-                cfg.catcher,
-                student_only=("thrower",),
-                init_from=base / "checkpoint.pt",
-                out=run,
-                seed=cfg.seed + seed,
-                lr=lr,
-                lr_final=lr_final,
-            )
-        )
+        catcher_pass(run, base, seed, lr=lr, lr_final=lr_final)
     if polish:
         merge(MergeConfig(checkpoints=(base, *polish), out=out))
 
