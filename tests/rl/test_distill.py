@@ -167,3 +167,36 @@ def test_an_ensemble_teacher_with_other_observations_is_refused(tmp_path):
     cfg = _cfg(tmp_path / "student", 1)
     with pytest.raises(ValueError, match="DistillConfig.teacher_ensemble: .* observes"):
         Distiller(DistillConfig(**{**cfg.__dict__, "teacher_ensemble": (run,)}))
+
+
+def test_a_student_init_starts_the_student_with_its_own_widths_and_normalisers(tmp_path):
+    import json
+    import shutil
+
+    rgb = TEACHER.parent / "mappo_rgb"  # a student of an earlier, narrower teacher
+    start = tmp_path / "start"
+    start.mkdir()
+    shutil.copy(rgb / "checkpoint.pt", start / "checkpoint.pt")
+    config = json.loads((rgb / "config.json").read_text())
+    config["env"]["feature_source"] = "none"  # the tests' student env
+    (start / "config.json").write_text(json.dumps(config))
+    cfg = _cfg(tmp_path / "student", 1)
+    d = Distiller(DistillConfig(**{**cfg.__dict__, "student_init": start}))
+    first, _ = load_agents(start, d.env)
+    teacher_width = d.teacher["catcher"].actor.net[0].out_features
+    assert d.student["catcher"].actor.net[0].out_features == 768 != teacher_width
+    assert d.config["algo"]["hidden"] == tuple(config["algo"]["hidden"])
+    for a in AGENTS:
+        for (name, mine), theirs in zip(
+            d.student[a].state_dict().items(), first[a].state_dict().values(), strict=True
+        ):
+            assert torch.equal(mine, theirs), name
+    norm = d.student["catcher"].actor.obs_norm.mean.clone()
+    d.run()
+    assert torch.equal(d.student["catcher"].actor.obs_norm.mean, norm)  # kept, not refitted
+    assert run_config(cfg.out)["algo"]["hidden"] == config["algo"]["hidden"]
+    # One that observes another feature source is refused, naming the field.
+    with pytest.raises(ValueError, match=r"DistillConfig.student_init: .* observes \('rgb'"):
+        Distiller(DistillConfig(**{**cfg.__dict__, "out": tmp_path / "other", "student_init": rgb}))
+    with pytest.raises(ValueError, match="DistillConfig.student_init: no such checkpoint"):
+        DistillConfig(student_init=tmp_path / "missing")

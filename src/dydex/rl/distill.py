@@ -11,9 +11,11 @@ encoder on the rendered 96 px frames). Round k of DAgger (Ross et al. 2011) roll
 observation with the teacher's mean action (clipped to the action bounds, as the env does), adds
 it to the aggregated dataset, and fits the student's mean to the labels (MSE) for `epochs` epochs.
 The student starts as a copy of the teacher (networks and critic) with its observation
-normaliser refitted on the first round's data; its sigma is the teacher's. The result is a training checkpoint
-(`checkpoint.pt`, `config.json`) that `dydex eval`, `dydex train --init-from` (RL fine-tuning)
-and `dydex demo` read.
+normaliser refitted on the first round's data; its sigma is the teacher's. With `student_init` it
+starts from that checkpoint instead (an RGB student of an earlier teacher, of its own widths,
+normalisers kept): a wider teacher is then taught to a network of the shipped size. The result
+is a training checkpoint (`checkpoint.pt`, `config.json`) that `dydex eval`, `dydex train
+--init-from` (RL fine-tuning) and `dydex demo` read.
 
 Crash-safe: after each round the student, its optimisers, the generators, the env and the dataset
 are written atomically; running the same command again continues from the last finished round.
@@ -43,6 +45,10 @@ class DistillConfig:
     teacher_ensemble: tuple[Path, ...] = ()
     """Further teachers (same env and observations, e.g. the same recipe on other seeds): the labels
     are the mean of every teacher's clipped action, and the student starts from `teacher`."""
+    student_init: Path | None = None
+    """A checkpoint whose actors, critics and normalisers start the student instead of a copy of
+    the teacher: one observing the student's env (feature source, histories), of its own widths.
+    None: the teacher's copy."""
     out: Path = Path("runs/distill_rgb")
     """Run directory of the student (continued if it holds a checkpoint)."""
     feature_source: str = "rgb"
@@ -99,6 +105,8 @@ class DistillConfig:
                 f"DistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr, got lr {self.lr}, "
                 f"lr_final {self.lr_final}"
             )
+        if self.student_init is not None and not Path(self.student_init).exists():
+            raise ValueError(f"DistillConfig.student_init: no such checkpoint {self.student_init}")
         if self.time_budget_s < 0:
             raise ValueError(f"DistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
         for name in ("action_filter", "checkpoint_action_filter"):
@@ -336,7 +344,13 @@ class Distiller(DAgger):
 
     def __init__(self, cfg: DistillConfig) -> None:
         from dydex.envs.layout import layout_for
-        from dydex.eval.evaluate import checkpoint_file, load_agents, run_config, run_env_config
+        from dydex.eval.evaluate import (
+            checkpoint_file,
+            load_agents,
+            network_sizes,
+            run_config,
+            run_env_config,
+        )
 
         if cfg.torch_threads:
             torch.set_num_threads(cfg.torch_threads)
@@ -368,10 +382,14 @@ class Distiller(DAgger):
                 )
             self.ensemble.append(load_agents(other, self.env)[0])
         self.student = {a: copy.deepcopy(self.teacher[a]).train() for a in AGENTS}
+        config = copy.deepcopy(self.teacher_config)
+        if cfg.student_init is not None:
+            self.student = self._student_from(cfg.student_init)
+            config["algo"] |= network_sizes(checkpoint_file(cfg.student_init))
+            self.keep_norm = True  # its normalisers were fitted on the student's observations
         self.optimizers = {
             a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
         }
-        config = copy.deepcopy(self.teacher_config)
         config["env"] = to_jsonable(self.env.cfg)
         if cfg.checkpoint_action_filter is not None:
             config["env"]["action_filter"] = list(cfg.checkpoint_action_filter)
@@ -382,6 +400,21 @@ class Distiller(DAgger):
             self._load()
         else:
             self.env.reset(seed=cfg.seed)
+
+    def _student_from(self, checkpoint: Path) -> dict:
+        """The agents of `checkpoint`, which must observe what the student's env gives."""
+        from dydex.envs.layout import layout_for
+        from dydex.eval.evaluate import checkpoint_file, load_agents, run_env_config
+
+        file = checkpoint_file(checkpoint)
+        env_cfg = run_env_config(file)
+        theirs = (env_cfg.feature_source, layout_for(env_cfg).spans()["obs"])
+        mine = (self.env.cfg.feature_source, self.env.layout.spans()["obs"])
+        if theirs != mine:
+            raise ValueError(
+                f"DistillConfig.student_init: {checkpoint} observes {theirs}, the student's env {mine}"
+            )
+        return {a: agent.train() for a, agent in load_agents(file, self.env)[0].items()}
 
     def labels(self) -> dict[str, np.ndarray]:
         privileged = self.env.privileged_observations()
