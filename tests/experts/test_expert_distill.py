@@ -286,3 +286,22 @@ def test_a_student_starts_from_a_merged_pair_with_its_widths(tmp_path):
     torch.save({"agents": start}, tmp_path / "bare" / "checkpoint.pt")
     with pytest.raises(ValueError, match="no config.json beside"):
         _expert_cfg(tmp_path, 1, init_from=tmp_path / "bare" / "checkpoint.pt")
+
+
+def test_pi_star_input_noise_reaches_q_throw_and_p_target_only(tmp_path):
+    d = HumanDagger(replace(_bc_cfg(tmp_path / "noisy", 1), input_noise=0.05, epochs=1))
+    d.collect(beta=1.0)
+    seen, forward = [], d.policy.forward
+    d.policy.forward = lambda x: (seen.append(x.detach().clone()), forward(x))[1]
+    d.fit()
+    x = torch.as_tensor(np.concatenate(d.obs))
+    fed = torch.cat(seen[:-1])  # the minibatches; the last call is the final MSE on x itself
+    assert len(fed) == len(x)
+    # Rows are shuffled: match each fed row to its recorded one by p_obj, which stays exact.
+    match = torch.cdist(fed[:, 16:].double(), x[:, 16:].double()).argmin(1)
+    torch.testing.assert_close(fed[:, 16:], x[match, 16:], rtol=0, atol=0)
+    noise = fed[:, :16] - x[match, :16]
+    assert 0.03 < noise.std().item() < 0.07 and abs(noise.mean().item()) < 0.01
+    torch.testing.assert_close(seen[-1], x, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="BCDaggerConfig.input_noise must be >= 0"):
+        replace(_bc_cfg(tmp_path, 1), input_noise=-0.1)

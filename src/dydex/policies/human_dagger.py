@@ -31,11 +31,14 @@ import torch
 
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.demos.thrower_config import teacher_config
+from dydex.envs.layout import DEFAULT_LAYOUT
 from dydex.policies.human import ACTION_DIM, CHECKPOINT, CONFIG, OBS_DIM, HumanPolicy, HumanPolicyConfig
 from dydex.rl.distill import round_schedule
 from dydex.runs import RunLogger, atomic_save, atomic_write
 from dydex.serialize import to_jsonable, write_json
 
+NOISY = DEFAULT_LAYOUT.human.spans()["p_target"][1]
+"""The leading entries of o* that the env's observation noise reaches: q_throw and p_target."""
 STATE = "dagger_state.pt"
 DATASET = "dagger_dataset.npz"
 
@@ -64,6 +67,11 @@ class BCDaggerConfig:
     """Epochs over the aggregated labels per round."""
     minibatch_size: int = 512
     """Steps per Adam update."""
+    input_noise: float = 0.0
+    """Std of Gaussian noise added to pi*'s q_throw and p_target inputs (raw units, the entries the
+    env's observation noise reaches; p_obj is the true position) in every minibatch, fresh draws,
+    the labels clean (0: none): a penalty on how strongly pi*'s action follows those inputs, so
+    that less of the per-step observation noise passes into its commands (docs/results.md)."""
     lr: float = 1e-3
     """Adam learning rate at the start of each round."""
     lr_final: float = 1e-4
@@ -101,6 +109,8 @@ class BCDaggerConfig:
                 f"BCDaggerConfig.lr and lr_final must satisfy 0 < lr_final <= lr, "
                 f"got lr {self.lr}, lr_final {self.lr_final}"
             )
+        if self.input_noise < 0:
+            raise ValueError(f"BCDaggerConfig.input_noise must be >= 0, got {self.input_noise}")
         if self.time_budget_s < 0:
             raise ValueError(f"BCDaggerConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
         if not 0.0 < self.action_filter <= 1.0:
@@ -181,9 +191,14 @@ class HumanDagger:
             policy.obs_std.copy_(x.std(0, unbiased=False).clamp_min(1e-3))
         steps = cfg.epochs * -(-len(x) // cfg.minibatch_size)
         schedule = round_schedule(self.optimizer, cfg.lr, cfg.lr_final, steps)
+        noise = torch.zeros(x.shape[1])
+        noise[:NOISY] = cfg.input_noise
         for _ in range(cfg.epochs):
             for batch in torch.randperm(len(x), generator=self.generator).split(cfg.minibatch_size):
-                loss = ((policy(x[batch]) - y[batch]) ** 2).mean()
+                inputs = x[batch]
+                if cfg.input_noise:
+                    inputs = inputs + torch.randn(inputs.shape, generator=self.generator) * noise
+                loss = ((policy(inputs) - y[batch]) ** 2).mean()
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()
