@@ -71,7 +71,9 @@ class BCDaggerConfig:
     """Std of Gaussian noise added to pi*'s q_throw and p_target inputs (raw units, the entries the
     env's observation noise reaches; p_obj is the true position) in every minibatch, fresh draws,
     the labels clean (0: none): a penalty on how strongly pi*'s action follows those inputs, so
-    that less of the per-step observation noise passes into its commands (docs/results.md)."""
+    that less of the per-step observation noise passes into its commands. Measured, 0.02 (the
+    noise's own size): 58.9 % of throws within 5 cm against 81.1 % without (docs/results.md,
+    study 9), so the default is 0."""
     lr: float = 1e-3
     """Adam learning rate at the start of each round."""
     lr_final: float = 1e-4
