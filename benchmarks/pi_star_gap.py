@@ -2,7 +2,8 @@
 
 pi* is cloned from the scripted thrower's teacher form (`demos.thrower_config.teacher_config`);
 `dydex bc eval` compares it with the human-variable form that records the demonstrations. This
-script measures pi*, the teacher form and the human-variable form on the same seeds and targets
+script measures pi*, the teacher form, the human-variable form and the teacher form reading the
+arm's angles from the thrower's observation as pi* does (`observed_q`) on the same seeds and targets
 (`dydex bc eval`'s env: the catcher holding still, the thrower's arm filter pi* was trained under),
 with randomisation on, off, and on with one component off at a time, so that the gap between pi*
 and its teacher is split by what causes it.
@@ -53,6 +54,7 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=18)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--throwers", nargs="+", default=None, help="a subset of the columns (default: all)")
     ap.add_argument("--json", type=Path, default=None, help="write the table here as JSON")
     args = ap.parse_args()
     if args.episodes_per_object < 1 or args.num_envs < 1:
@@ -64,7 +66,15 @@ def main() -> None:
         "pi*": lambda env: human_thrower_fn(policy),
         "teacher form": lambda env: scripted_thrower_fn(env, teacher_config(), args.seed),
         "human-variable form": lambda env: scripted_thrower_fn(env, ScriptedThrowerConfig(), args.seed),
+        "teacher form on the observed q": lambda env: scripted_thrower_fn(
+            env, dataclasses.replace(teacher_config(), observed_q=True), args.seed
+        ),
     }
+    if args.throwers is not None:
+        unknown = set(args.throwers) - set(throwers)
+        if unknown:
+            ap.error(f"--throwers: unknown {sorted(unknown)}; choose from {list(throwers)}")
+        throwers = {k: v for k, v in throwers.items() if k in args.throwers}
     rows = {}
     print(f"pi* {args.checkpoint}, the thrower's arm filter {weight:g}, seed {args.seed}")
     print("| variant | " + " | ".join(throwers) + " |")

@@ -123,3 +123,22 @@ def test_action_noise_disturbs_the_executed_action_only_before_the_plateau(env):
     k = np.array([th.plateau_step[0]])
     clean = th.command(np.array([0]), k, th.q_plan[0, k])
     np.testing.assert_array_equal(th.perturb(np.array([0]), k, clean), clean)
+
+
+def test_observed_q_feeds_the_observed_arm_angles_into_the_feedback():
+    noisy = make_env("cube", 2, randomize=True, num_threads=1, seed=0)
+    actions = {}
+    for observed in (False, True):
+        noisy.reset(seed=0)
+        th = ScriptedThrower(noisy, ScriptedThrowerConfig(rehearsals=0, observed_q=observed), seed=0)
+        actions[observed] = th.act()
+        seen = noisy.layout.obs["thrower"].read(noisy.last_obs["thrower"], "q")[:, :7]
+        state = noisy.gather("qpos")[:, th.arm_qpos]
+        assert np.abs(seen - state).max() > 1e-3  # the observation noise
+        # The same plan step and plan: the first step's command from the angles it was given.
+        k = th.step_index
+        expect = th.command(np.arange(2), k, seen if observed else state)
+        np.testing.assert_array_equal(actions[observed], expect)
+    # Feedback gain x noise: the arm commands differ, the hand's do not.
+    assert np.abs(actions[True][:, :7] - actions[False][:, :7]).max() > 1e-3
+    np.testing.assert_array_equal(actions[True][:, 7:], actions[False][:, 7:])

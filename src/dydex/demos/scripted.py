@@ -335,7 +335,10 @@ class ScriptedThrower:
         fresh = np.flatnonzero((env.episode_length == 0) | ~self.planned)
         if fresh.size:
             self.plan(fresh)
-        q = env.gather("qpos")[:, self.arm_qpos]
+        if self.cfg.observed_q:
+            q = env.layout.obs["thrower"].read(env.last_obs["thrower"], "q")[:, :ARM_DOF]
+        else:
+            q = env.gather("qpos")[:, self.arm_qpos]
         k = env.episode_length if self.cfg.track == "time" else self._advance(q)
         self.step_index = k
         if self.cfg.aim_at_release:

@@ -76,6 +76,11 @@ class ScriptedThrowerConfig:
     never, the plan step is always the nearest one)."""
     track_lead: int = 0
     """With "progress", command from this many plan steps past the one followed (the servo's lag)."""
+    observed_q: bool = False
+    """Read the arm's angles for the position feedback and the plan tracking from the thrower's
+    observation (with its per-step noise, as a policy reads them) instead of the simulator's state
+    (the default; the release re-aim reads the state either way): the thrower a policy on o* can
+    at best imitate (`benchmarks/pi_star_gap.py`)."""
 
     def __post_init__(self) -> None:
         for name in ("reaction_delay", "windup_duration", "swing_duration", "flight_time", "amplitude"):
