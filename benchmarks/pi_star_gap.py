@@ -4,7 +4,7 @@ pi* is cloned from the scripted thrower's teacher form (`demos.thrower_config.te
 `dydex bc eval` compares it with the human-variable form that records the demonstrations. This
 script measures pi*, the teacher form, the human-variable form and the teacher form reading the
 arm's angles from the thrower's observation as pi* does (`observed_q`) on the same seeds and targets
-(`dydex bc eval`'s env: the catcher holding still, the thrower's arm filter pi* was trained under),
+(`dydex bc eval`'s env: the catcher holding still, the thrower's arm filter pi* acts under),
 with randomisation on, off, and on with one component off at a time, so that the gap between pi*
 and its teacher is split by what causes it.
 
@@ -45,7 +45,7 @@ def main() -> None:
     from dydex.demos.scripted import ScriptedThrowerConfig
     from dydex.demos.thrower_config import teacher_config
     from dydex.envs.config import RandomizationConfig
-    from dydex.policies.human import human_thrower_fn, load_human_policy, trained_action_filter
+    from dydex.policies.human import acting_action_filter, human_thrower_fn, load_human_policy
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", type=Path, default=Path("checkpoints/human/policy.pt"))
@@ -55,13 +55,18 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--throwers", nargs="+", default=None, help="a subset of the columns (default: all)")
+    ap.add_argument(
+        "--action-filter", type=float, default=None, help="the thrower's filter weight (default: pi*'s own)"
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the table here as JSON")
     args = ap.parse_args()
     if args.episodes_per_object < 1 or args.num_envs < 1:
         ap.error("--episodes-per-object and --num-envs must be >= 1")
+    if args.action_filter is not None and not 0.0 < args.action_filter <= 1.0:
+        ap.error(f"--action-filter must be in (0, 1], got {args.action_filter}")
 
     policy = load_human_policy(args.checkpoint)
-    weight = trained_action_filter(args.checkpoint)
+    weight = acting_action_filter(args.checkpoint) if args.action_filter is None else args.action_filter
     throwers = {
         "pi*": lambda env: human_thrower_fn(policy),
         "teacher form": lambda env: scripted_thrower_fn(env, teacher_config(), args.seed),

@@ -15,7 +15,13 @@ from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.envs.handover import AGENTS
 from dydex.eval.evaluate import load_agents
 from dydex.experts.distill import ExpertDistillConfig, ExpertDistiller, distill_experts
-from dydex.policies.human import BCEvalConfig, eval_bc, load_human_policy, trained_action_filter
+from dydex.policies.human import (
+    BCEvalConfig,
+    acting_action_filter,
+    eval_bc,
+    load_human_policy,
+    trained_action_filter,
+)
 from dydex.policies.human_dagger import BCDaggerConfig, HumanDagger, dagger_bc
 
 FAST = dict(rehearsals=1)  # one rehearsal: the plain ballistic aim, fast planning
@@ -193,6 +199,27 @@ def test_pi_star_is_trained_and_measured_under_the_thrower_arm_filter(tmp_path):
         replace(cfg, action_filter=0.0)
     with pytest.raises(ValueError, match=r"BCEvalConfig.action_filter must be in \(0, 1\]"):
         BCEvalConfig(action_filter=1.5)
+
+
+def test_pi_star_acts_under_its_checkpoint_filter_where_one_is_written(tmp_path):
+    cfg = replace(_bc_cfg(tmp_path / "acting", 1), action_filter=0.5, checkpoint_action_filter=0.25)
+    assert HumanDagger(cfg).env.cfg.action_filter == (0.5, 1.0)  # trained under its own filter
+    dagger_bc(cfg)
+    # The same labels and weights as without the field: training does not read it.
+    plain = replace(cfg, out=tmp_path / "plain", checkpoint_action_filter=None)
+    dagger_bc(plain)
+    for k, v in load_human_policy(tmp_path / "acting").state_dict().items():
+        torch.testing.assert_close(v, load_human_policy(tmp_path / "plain").state_dict()[k], rtol=0, atol=0)
+    assert trained_action_filter(tmp_path / "acting") == 0.5
+    assert acting_action_filter(tmp_path / "acting") == 0.25
+    assert acting_action_filter(tmp_path / "plain") == 0.5
+    assert acting_action_filter(tmp_path / "nothing_here") == 1.0
+    small = {"objects": "cube", "episodes_per_object": 1, "num_envs": 1, "compare_scripted": False}
+    report = eval_bc(BCEvalConfig(checkpoint=tmp_path / "acting" / "policy.pt", out=tmp_path / "ev", **small))
+    assert "thrower arm filter weight: 0.25" in report
+    assert json.loads((tmp_path / "ev" / "bc_eval.json").read_text())["action_filter"] == 0.25
+    with pytest.raises(ValueError, match=r"BCDaggerConfig.checkpoint_action_filter must be in \(0, 1\]"):
+        replace(cfg, checkpoint_action_filter=1.5)
 
 
 def test_a_student_only_thrower_acts_with_its_network_and_does_not_learn(tmp_path):

@@ -290,7 +290,8 @@ class BCEvalConfig:
     """Domain randomisation on (observation and action noise included) for both throwers."""
     action_filter: float | None = None
     """The thrower's weight in `EnvConfig.action_filter`, for both throwers (1: no filter); None:
-    the one pi* was trained under (its config.json's `dagger.action_filter`, else 1)."""
+    the one pi* acts under (`acting_action_filter`: its config.json's
+    `dagger.checkpoint_action_filter`, else `dagger.action_filter`, else 1)."""
     out: Path | None = None
     """Write `bc_eval.json` here: within_5cm, within_10cm (pi*'s closest approach to p_target),
     scripted_within_5cm, scripted_within_10cm, per object and pooled."""
@@ -311,10 +312,20 @@ class BCEvalConfig:
 
 def trained_action_filter(checkpoint: str | Path) -> float:
     """The thrower's arm filter weight pi* was trained under (1 if its config.json has none)."""
+    return float(_dagger_config(checkpoint).get("action_filter", 1.0))
+
+
+def acting_action_filter(checkpoint: str | Path) -> float:
+    """The thrower's arm filter weight pi* acts under: its config.json's
+    `dagger.checkpoint_action_filter` where set, else the one it was trained under."""
+    acting = _dagger_config(checkpoint).get("checkpoint_action_filter")
+    return trained_action_filter(checkpoint) if acting is None else float(acting)
+
+
+def _dagger_config(checkpoint: str | Path) -> dict:
     path = Path(checkpoint)
     config = (path if path.is_dir() else path.parent) / CONFIG
-    resolved = json.loads(config.read_text()) if config.is_file() else {}
-    return float(resolved.get("dagger", {}).get("action_filter", 1.0))
+    return (json.loads(config.read_text()) if config.is_file() else {}).get("dagger", {})
 
 
 def eval_bc(cfg: BCEvalConfig) -> str:
@@ -341,7 +352,7 @@ def eval_bc(cfg: BCEvalConfig) -> str:
         after = f"{f['epoch']} epochs" if "epoch" in f else f"{f.get('round', '?')} DAgger rounds"
         lines.append(f"training: train MSE {f['train_mse']:.5f}, val MSE {f['val_mse']:.5f} after {after}")
     lines.append("sigma: " + " ".join(f"{s:.3f}" for s in policy.std.tolist()))
-    action_filter = trained_action_filter(cfg.checkpoint) if cfg.action_filter is None else cfg.action_filter
+    action_filter = acting_action_filter(cfg.checkpoint) if cfg.action_filter is None else cfg.action_filter
     lines.append(f"thrower arm filter weight: {action_filter:g}")
     results = {}
     runs = [("pi*", human_thrower_fn(policy))]

@@ -86,6 +86,10 @@ class BCDaggerConfig:
     that the per-step observation noise does not pass straight into the arm's velocity commands.
     Measured (6 rounds, randomisation on, 90 throws): 64 % of throws within 5 cm against 48.9 %
     without it. pi* is `bc eval`ed under the same filter (its config.json keeps it)."""
+    checkpoint_action_filter: float | None = None
+    """The thrower's filter weight written into config.json as the one pi* acts under (`dydex bc
+    eval` and `policies.human.acting_action_filter` read it), where it differs from the one it
+    was trained under (`action_filter`; None: the same). Training does not read it."""
     seed: int = 0
     """Seed of the env, the thrower's variability, the follower choice and the minibatches."""
     time_budget_s: float = 0.0
@@ -117,6 +121,9 @@ class BCDaggerConfig:
             raise ValueError(f"BCDaggerConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
         if not 0.0 < self.action_filter <= 1.0:
             raise ValueError(f"BCDaggerConfig.action_filter must be in (0, 1], got {self.action_filter}")
+        acting = self.checkpoint_action_filter
+        if acting is not None and not 0.0 < acting <= 1.0:
+            raise ValueError(f"BCDaggerConfig.checkpoint_action_filter must be in (0, 1], got {acting}")
         if self.num_threads < 0:
             raise ValueError(f"BCDaggerConfig.num_threads must be >= 0, got {self.num_threads}")
 
