@@ -173,6 +173,12 @@ def test_pi_star_dagger_labels_resume_and_sigma(tmp_path):
     for key in ("within_5cm", "within_10cm", "scripted_within_5cm"):
         assert 0.0 <= result[key] <= 1.0
     assert result["within_5cm"] <= result["within_10cm"] and result["randomize"] is True
+    # Human-likeness of both throwers (this barely trained pi* may not throw), and their ratio.
+    mine, scripted = result["human_likeness"], result["scripted_human_likeness"]
+    assert mine["jerk_rms"] > 0 and all(scripted[k] > 0 for k in ("jerk_rms", "apex", "curvature"))
+    for key in ("jerk_rms", "apex", "curvature"):
+        assert result["human_likeness_ratio"][key] == pytest.approx(mine[key] / scripted[key], nan_ok=True)
+    assert "human-likeness (pi*, means): arm jerk RMS" in report
     assert replace(_bc_cfg(straight, 1), rounds=3).rounds == 3
     with pytest.raises(ValueError, match="beta_decay"):
         replace(_bc_cfg(straight, 1), beta_decay=2.0)
@@ -332,3 +338,25 @@ def test_pi_star_input_noise_reaches_q_throw_and_p_target_only(tmp_path):
     torch.testing.assert_close(seen[-1], x, rtol=0, atol=0)
     with pytest.raises(ValueError, match="BCDaggerConfig.input_noise must be >= 0"):
         replace(_bc_cfg(tmp_path, 1), input_noise=-0.1)
+
+
+def test_human_likeness_hooks_give_the_throw_figures_of_the_recorded_episode():
+    from dydex.demos.evaluate import human_likeness_hooks, mean_human_likeness, run_episodes
+    from dydex.eval.metrics import jerk_rms
+
+    env = make_env("cube", 1, False, 0, 0)
+    frame, figures = human_likeness_hooks(env)
+    kept = {}
+
+    def keep(episode):
+        kept["frames"] = {k: v.copy() for k, v in episode.frames.items()}
+        figures(episode)
+
+    thrower = ScriptedThrower(env, ScriptedThrowerConfig(**FAST), seed=0)
+    (episode,) = run_episodes(env, lambda env, obs: thrower.act(), 1, 0, frame_fn=frame, on_episode=keep)
+    q, touch = kept["frames"]["q_arm"], kept["frames"]["touch"]
+    assert q.shape == (len(episode.p_obj) - 1, 7) and touch[0]  # the object starts in the hand
+    window = int(np.argmax(episode.hit[1:])) if episode.hit[1:].any() else len(q)
+    assert episode.extras["human"]["jerk_rms"] == pytest.approx(jerk_rms(q[: max(window, 1)], env.step_dt))
+    assert episode.extras["human"]["apex"] > 0  # a thrown cube rises after its release
+    assert mean_human_likeness([episode]) == episode.extras["human"]

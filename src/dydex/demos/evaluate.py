@@ -102,6 +102,34 @@ def run_episodes(
     return [e for name in names for e in kept[name]]
 
 
+def human_likeness_hooks(env):
+    """`run_episodes` hooks that leave each episode's throw figures (`eval.metrics.throw_figures`:
+    jerk_rms, apex, curvature) in `extras["human"]`: a frame of the arm's angles and the thrower's
+    touch before every step, whose next frame is the touch after it."""
+    from dydex.envs.terminations import hand_touches
+    from dydex.eval.metrics import throw_figures
+
+    arm = env.indices["thrower"].arm_qpos
+
+    def frame(env, obs, action) -> dict:
+        return {"q_arm": env.gather("qpos")[:, arm], "touch": hand_touches(env, "thrower")}
+
+    def figures(episode) -> None:
+        touch_after = np.append(episode.frames["touch"][1:], False)  # the last step's is not recorded
+        episode.extras["human"] = throw_figures(
+            episode.frames["q_arm"], episode.p_obj, episode.hit[1:], touch_after, env.step_dt
+        )
+
+    return frame, figures
+
+
+def mean_human_likeness(episodes) -> dict[str, float]:
+    """Means over episodes of their throw figures (`human_likeness_hooks`), NaNs left out."""
+    keys = ("jerk_rms", "apex", "curvature")
+    values = {k: [e.extras["human"][k] for e in episodes] for k in keys}
+    return {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in values.items()}
+
+
 @dataclass
 class ObjectSummary:
     """Throw accuracy of one object."""

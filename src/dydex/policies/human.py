@@ -330,7 +330,15 @@ def _dagger_config(checkpoint: str | Path) -> dict:
 
 def eval_bc(cfg: BCEvalConfig) -> str:
     """Run the evaluation; returns a report (losses and markdown tables)."""
-    from dydex.demos.evaluate import format_table, make_env, run_episodes, scripted_thrower_fn, summarize
+    from dydex.demos.evaluate import (
+        format_table,
+        human_likeness_hooks,
+        make_env,
+        mean_human_likeness,
+        run_episodes,
+        scripted_thrower_fn,
+        summarize,
+    )
     from dydex.demos.scripted import ScriptedThrowerConfig
 
     policy = load_human_policy(cfg.checkpoint)
@@ -361,8 +369,16 @@ def eval_bc(cfg: BCEvalConfig) -> str:
             cfg.objects, cfg.num_envs, cfg.randomize, cfg.num_threads, cfg.seed, action_filter=action_filter
         )
         thrower = make if make is not None else scripted_thrower_fn(env, ScriptedThrowerConfig(), cfg.seed)
-        results[name] = run_episodes(env, thrower, cfg.episodes_per_object, cfg.seed, progress=True)
+        frame, figures = human_likeness_hooks(env)
+        results[name] = run_episodes(
+            env, thrower, cfg.episodes_per_object, cfg.seed, frame_fn=frame, on_episode=figures, progress=True
+        )
+        human = mean_human_likeness(results[name])
         lines += ["", format_table(summarize(results[name]), name)]
+        lines.append(
+            f"human-likeness ({name}, means): arm jerk RMS {human['jerk_rms']:.0f} rad/s^3, apex above "
+            f"release {human['apex']:.3f} m, curvature {human['curvature']:.2f} 1/m"
+        )
     if cfg.figure is not None:
         from dydex.demos.figure import plot_trajectories
 
@@ -370,13 +386,17 @@ def eval_bc(cfg: BCEvalConfig) -> str:
         plot_trajectories({k: results[k] for k in order}, cfg.figure)
         lines.append(f"\nfigure: {cfg.figure}")
     if cfg.out is not None:
-        path = write_bc_eval(cfg, {k: summarize(v) for k, v in results.items()}, action_filter)
+        human = {k: mean_human_likeness(v) for k, v in results.items()}
+        path = write_bc_eval(cfg, {k: summarize(v) for k, v in results.items()}, action_filter, human)
         lines.append(f"\nwritten: {path}")
     return "\n".join(lines)
 
 
-def write_bc_eval(cfg: BCEvalConfig, summaries: dict, action_filter: float = 1.0) -> Path:
-    """`cfg.out/bc_eval.json` from per-thrower `demos.evaluate.summarize` results."""
+def write_bc_eval(
+    cfg: BCEvalConfig, summaries: dict, action_filter: float = 1.0, human: dict | None = None
+) -> Path:
+    """`cfg.out/bc_eval.json` from per-thrower `demos.evaluate.summarize` results and, where given,
+    their human-likeness means (`mean_human_likeness`, per thrower)."""
 
     def shares(s) -> dict:
         return {
@@ -403,6 +423,11 @@ def write_bc_eval(cfg: BCEvalConfig, summaries: dict, action_filter: float = 1.0
         result["scripted_within_5cm"] = base["all"].closest_within[0.05]
         result["scripted_within_10cm"] = base["all"].closest_within[0.10]
         result["scripted_per_object"] = {name: shares(s) for name, s in base.items() if name != "all"}
+    if human is not None:
+        result["human_likeness"] = human["pi*"]
+        if "scripted" in human:
+            result["scripted_human_likeness"] = human["scripted"]
+            result["human_likeness_ratio"] = {k: human["pi*"][k] / human["scripted"][k] for k in human["pi*"]}
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     write_json(Path(cfg.out) / "bc_eval.json", result)
     return Path(cfg.out) / "bc_eval.json"
