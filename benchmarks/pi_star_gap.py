@@ -8,7 +8,8 @@ arm's angles from the thrower's observation as pi* does (`observed_q`) on the sa
 with randomisation on, off, and on with one component off at a time, so that the gap between pi*
 and its teacher is split by what causes it.
 
-    python benchmarks/pi_star_gap.py --checkpoint checkpoints/human/policy.pt --episodes-per-object 10
+    python benchmarks/pi_star_gap.py --checkpoint checkpoints/human/policy.pt --episodes-per-object 20 \
+        --action-filter 0.5
 """
 
 from __future__ import annotations

@@ -86,10 +86,13 @@ class BCDaggerConfig:
     that the per-step observation noise does not pass straight into the arm's velocity commands.
     Measured (6 rounds, randomisation on, 90 throws): 64 % of throws within 5 cm against 48.9 %
     without it. pi* is `bc eval`ed under the same filter (its config.json keeps it)."""
-    checkpoint_action_filter: float | None = None
+    checkpoint_action_filter: float | None = 0.25
     """The thrower's filter weight written into config.json as the one pi* acts under (`dydex bc
     eval` and `policies.human.acting_action_filter` read it), where it differs from the one it
-    was trained under (`action_filter`; None: the same). Training does not read it."""
+    was trained under (`action_filter`; None: the same). Training does not read it. Measured
+    with the committed pi* (trained under 0.5; seeds 11-13, 270 throws each, docs/results.md
+    study 9): within 5 cm 77.0 % under 0.5, 86.3 % under 0.35, 88.9 % under 0.3, 93.0 % under
+    0.25, 88.5 % under 0.2."""
     seed: int = 0
     """Seed of the env, the thrower's variability, the follower choice and the minibatches."""
     time_budget_s: float = 0.0
