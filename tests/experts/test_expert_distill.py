@@ -185,7 +185,8 @@ def test_pi_star_dagger_labels_resume_and_sigma(tmp_path):
 
 
 def test_pi_star_is_trained_and_measured_under_the_thrower_arm_filter(tmp_path):
-    cfg = replace(_bc_cfg(tmp_path / "filtered", 1), action_filter=0.5)
+    # No acting filter of its own (the default writes 0.25: the next test): it acts as trained.
+    cfg = replace(_bc_cfg(tmp_path / "filtered", 1), action_filter=0.5, checkpoint_action_filter=None)
     assert HumanDagger(cfg).env.cfg.action_filter == (0.5, 1.0)
     dagger_bc(cfg)
     assert json.loads((tmp_path / "filtered" / "config.json").read_text())["dagger"]["action_filter"] == 0.5
@@ -208,7 +209,8 @@ def test_pi_star_is_trained_and_measured_under_the_thrower_arm_filter(tmp_path):
 
 
 def test_pi_star_acts_under_its_checkpoint_filter_where_one_is_written(tmp_path):
-    cfg = replace(_bc_cfg(tmp_path / "acting", 1), action_filter=0.5, checkpoint_action_filter=0.25)
+    cfg = replace(_bc_cfg(tmp_path / "acting", 1), action_filter=0.5)
+    assert cfg.checkpoint_action_filter == 0.25  # the default, chosen on seeds 11-13
     assert HumanDagger(cfg).env.cfg.action_filter == (0.5, 1.0)  # trained under its own filter
     dagger_bc(cfg)
     # The same labels and weights as without the field: training does not read it.
