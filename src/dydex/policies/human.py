@@ -294,7 +294,8 @@ class BCEvalConfig:
     `dagger.checkpoint_action_filter`, else `dagger.action_filter`, else 1)."""
     out: Path | None = None
     """Write `bc_eval.json` here: within_5cm, within_10cm (pi*'s closest approach to p_target),
-    scripted_within_5cm, scripted_within_10cm, per object and pooled."""
+    scripted_within_5cm, scripted_within_10cm, per object and pooled; human_likeness (mean arm
+    jerk RMS, apex, curvature), the scripted thrower's and their ratio."""
     num_threads: int = 0
     """Simulation threads (0: one per CPU)."""
 
