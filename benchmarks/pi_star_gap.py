@@ -31,18 +31,8 @@ VARIANTS = {
 """Each variant's fields of `RandomizationConfig` (the defaults otherwise)."""
 
 
-def env_for(randomization, objects: str, num_envs: int, seed: int, action_filter: float):
-    from dydex.envs.config import EnvConfig
-    from dydex.envs.handover import HandoverEnv
-
-    cfg = EnvConfig(
-        num_envs=num_envs, objects=objects, randomization=randomization, action_filter=(action_filter, 1.0)
-    )
-    return HandoverEnv(cfg, seed=seed)
-
-
 def main() -> None:
-    from dydex.demos.evaluate import run_episodes, scripted_thrower_fn, summarize
+    from dydex.demos.evaluate import make_env, run_episodes, scripted_thrower_fn, summarize
     from dydex.demos.scripted import ScriptedThrowerConfig
     from dydex.demos.thrower_config import teacher_config
     from dydex.envs.config import RandomizationConfig
@@ -89,7 +79,7 @@ def main() -> None:
         randomization = dataclasses.replace(RandomizationConfig(), **VARIANTS[name])
         row = {}
         for who, make in throwers.items():
-            env = env_for(randomization, args.objects, args.num_envs, args.seed, weight)
+            env = make_env(args.objects, args.num_envs, randomization, 0, args.seed, action_filter=weight)
             s = summarize(run_episodes(env, make(env), args.episodes_per_object, args.seed))["all"]
             row[who] = {
                 "within_5cm": s.closest_within[0.05],

@@ -189,15 +189,19 @@ def format_table(summary: dict[str, ObjectSummary], title: str = "thrower") -> s
 def make_env(
     objects: str,
     num_envs: int,
-    randomize: bool,
+    randomize: bool | RandomizationConfig,
     num_threads: int,
     seed: int,
     episode_length_s: float = 3.0,
     action_filter: float = 1.0,
 ) -> HandoverEnv:
     """The env demonstrations are recorded and throws measured in (the catcher holds still).
+    `randomize`: the default randomisation on or off, or a `RandomizationConfig` of its own;
     `action_filter`: the thrower's weight in `EnvConfig.action_filter` (1: no filter)."""
-    randomization = RandomizationConfig() if randomize else RandomizationConfig(enabled=False)
+    if isinstance(randomize, RandomizationConfig):
+        randomization = randomize
+    else:
+        randomization = RandomizationConfig() if randomize else RandomizationConfig(enabled=False)
     cfg = EnvConfig(
         num_envs=num_envs,
         objects=objects,
