@@ -4,6 +4,10 @@ The committed policies live in the repository's `checkpoints/` folder and the de
 commands name them relatively (`checkpoints/mappo_rgb`). The package is installed editable from
 that repository (`src/dydex`), so a relative path that does not exist from the working directory
 is looked up in the repository too: `cd /tmp && dydex demo` finds `checkpoints/mappo_rgb`.
+
+A block-diagonal weight (`dydex merge`'s inner layers) is written as its diagonal blocks, under
+`<name>.weight_blocks` (`pack_blocks`), and `load` restores the dense `<name>.weight`
+(`expand_blocks`): readers see the dense tensor, the file holds 1/K of it.
 """
 
 from __future__ import annotations
@@ -47,12 +51,58 @@ def load(path: str | Path, what: str = "checkpoint", weights_only: bool = False,
     if not path.is_file():
         raise FileNotFoundError(f"{what}: no file at {path}")
     try:
-        return torch.load(path, weights_only=weights_only, **kw)
+        blob = torch.load(path, weights_only=weights_only, **kw)
     except Exception as exc:  # pickle, zip and EOF errors for damaged files; torch has no common type
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(
             f"{what} {path} is not a readable torch checkpoint (truncated, or not written by dydex): {reason}"
         ) from exc
+    return expand_blocks(blob)
+
+
+BLOCKS = ".weight_blocks"
+"""The suffix of a block-diagonal weight written as its blocks (`pack_blocks`)."""
+
+
+def pack_blocks(state: dict, names: list[str], k: int) -> dict:
+    """`state` with each `<name>.weight` of `names` that is block-diagonal in `k` equal blocks
+    (everything off them exactly zero) written as `<name>.weight_blocks`, shape (k, out/k, in/k);
+    a weight that is not stays as it is."""
+    import torch
+
+    packed = {}
+    for name in names:
+        w = state[f"{name}.weight"]
+        rows, cols = w.shape
+        if rows % k or cols % k:
+            continue
+        r, c = rows // k, cols // k
+        blocks = torch.stack([w[i * r : (i + 1) * r, i * c : (i + 1) * c] for i in range(k)])
+        if torch.equal(torch.block_diag(*blocks), w):
+            packed[f"{name}.weight"] = blocks.clone()
+    # The keys keep their order, as a state dict's do.
+    return {
+        (f"{key[: -len('.weight')]}{BLOCKS}" if key in packed else key): packed.get(key, v)
+        for key, v in state.items()
+    }
+
+
+def expand_blocks(blob: Any) -> Any:
+    """`blob` with every `<name>.weight_blocks` in its dicts (at any depth) replaced by the dense
+    block-diagonal `<name>.weight` (`pack_blocks`); a dict without any is returned as it is."""
+    if not isinstance(blob, dict):
+        return blob
+    import torch
+
+    out, changed = {}, False
+    for key, value in blob.items():
+        if isinstance(key, str) and key.endswith(BLOCKS) and isinstance(value, torch.Tensor):
+            out[key[: -len(BLOCKS)] + ".weight"] = torch.block_diag(*value)
+            changed = True
+        else:
+            out[key] = expand_blocks(value)
+            changed = changed or out[key] is not value
+    return out if changed else blob
 
 
 def require_keys(blob: Any, keys: tuple[str, ...], path: str | Path, what: str = "checkpoint") -> None:

@@ -12,9 +12,10 @@ import pytest
 import torch
 
 from dydex import cli
+from dydex.checkpoints import expand_blocks, load, pack_blocks
 from dydex.envs.handover import HandoverEnv
 from dydex.eval.evaluate import PolicyPair, run_config, run_env_config
-from dydex.policies.ensemble import MergeConfig, merge, merge_agent
+from dydex.policies.ensemble import MergeConfig, flatten_agent, merge, merge_agent
 from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec
@@ -55,6 +56,46 @@ def test_merged_agent_is_the_members_mean_action_and_value():
     assert torch.allclose(merged.actor.log_std, expected)
 
 
+def test_a_merged_agent_flattens_into_members_of_its_mean():
+    members = [_member(s) for s in range(3)]
+    state = merge_agent([m.state_dict() for m in members])
+    flat = flatten_agent(state, [8, 6], 3)
+    assert [tuple(f["actor.net.2.weight"].shape) for f in flat] == [(6, 8)] * 3
+    # Merged again, the flattened members are the merged agent, tensor for tensor.
+    again = merge_agent(flat)
+    assert all(torch.allclose(again[k], state[k], atol=1e-6) for k in state)
+    # With a fourth agent, the merge of the flattened three and it is the mean of all four.
+    fourth = _member(3)
+    merged = Agent(SPEC, MAPPOConfig(hidden=(32, 24)))
+    merged.load_state_dict(merge_agent([*flat, fourth.state_dict()]))
+    obs, state_in = torch.randn(64, SPEC.obs_dim), torch.randn(64, SPEC.state_dim)
+    with torch.no_grad():
+        everyone = [*members, fourth]
+        actions = torch.stack([m.actor(obs) for m in everyone]).mean(0)
+        assert torch.allclose(merged.actor(obs), actions, atol=1e-5)
+        values = torch.stack([m.critic.value(state_in) for m in everyone]).mean(0)
+        assert torch.allclose(merged.critic.value(state_in), values, atol=1e-5)
+    with pytest.raises(ValueError, match=r"merge: actor.net is \[24, 18\] wide, not 2 members of \[8, 6\]"):
+        flatten_agent(state, [8, 6], 2)
+
+
+def test_block_diagonal_weights_are_stored_as_their_blocks(tmp_path):
+    blocks = torch.randn(3, 4, 5)
+    dense = torch.block_diag(*blocks)
+    other = torch.randn(12, 15)
+    state = {"a.weight": dense, "a.bias": torch.zeros(12), "b.weight": other}
+    packed = pack_blocks(state, ["a", "b"], 3)
+    # a is block-diagonal: stored as its blocks; b is not: kept dense.
+    assert set(packed) == {"a.weight_blocks", "a.bias", "b.weight"}
+    assert torch.equal(packed["a.weight_blocks"], blocks)
+    torch.save({"agents": {"catcher": packed}, "step": 3}, tmp_path / "c.pt")
+    restored = load(tmp_path / "c.pt")["agents"]["catcher"]
+    assert list(restored) == ["a.weight", "a.bias", "b.weight"]
+    assert torch.equal(restored["a.weight"], dense) and torch.equal(restored["b.weight"], other)
+    # A blob without blocks is returned as it is.
+    assert expand_blocks(state) is state
+
+
 def test_agent_widths_are_checked():
     with pytest.raises(ValueError, match=r"MAPPOConfig.agent_hidden\['thrower'\] must be a non-empty"):
         MAPPOConfig(agent_hidden={"thrower": (8, 0)})
@@ -68,6 +109,8 @@ def test_members_of_other_networks_are_refused():
         merge_agent([_member(0).state_dict(), _member(1, hidden=(8, 6, 4)).state_dict()])
     with pytest.raises(ValueError, match="MergeConfig.checkpoints: give two or more, got 1"):
         MergeConfig(checkpoints=(GEOMETRIC,))
+    with pytest.raises(ValueError, match="MergeConfig.flatten: merges of agent checkpoints only"):
+        merge(MergeConfig(checkpoints=(HUMAN, HUMAN), flatten=True))
 
 
 def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
@@ -91,16 +134,33 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
     assert config["algo"]["hidden"] == [2 * h for h in own.hidden]
     assert config["algo"]["agent_hidden"] == {"thrower": list(own.hidden_of("thrower"))}
     assert config["merge"]["member_hidden"]["catcher"] == list(own.hidden_of("catcher"))
-    thrower = torch.load(merged / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
-    assert all(torch.equal(v, blob["agents"]["thrower"][k]) for k, v in thrower.items())
+    raw = torch.load(merged / "checkpoint.pt", weights_only=False)["agents"]
+    assert all(torch.equal(v, blob["agents"]["thrower"][k]) for k, v in raw["thrower"].items())
+    # The catcher's inner layers are stored as their two diagonal blocks.
+    width = own.hidden_of("catcher")[0]
+    assert raw["catcher"]["actor.net.2.weight_blocks"].shape == (2, width, width)
+    # The committed pair is itself a merge: flattened, each input counts as its k members.
+    flat = tmp_path / "flat"
+    cli.main(["merge", "--flatten", "--checkpoints", str(GEOMETRIC), str(other), "--out", str(flat)])
+    committed = run_config(GEOMETRIC)["merge"]
+    config = run_config(flat)
+    assert config["merge"]["members"] == committed["members"] * 2
+    assert config["merge"]["member_hidden"] == committed["member_hidden"]
+    assert config["algo"]["hidden"] == [2 * h for h in own.hidden]
+    k = 2 * len(committed["members"])
+    blocks = torch.load(flat / "checkpoint.pt", weights_only=False)["agents"]["catcher"][
+        "actor.net.2.weight_blocks"
+    ]
+    assert blocks.shape == (k, width * 2 // k, width * 2 // k)
 
     env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=0)
     obs = env.reset(seed=0)
-    pairs = [PolicyPair(p, env) for p in (GEOMETRIC, other, merged)]
+    pairs = [PolicyPair(p, env) for p in (GEOMETRIC, other, merged, flat)]
     for _ in range(20):
-        (a, b, m) = (p.act(env, obs)[0] for p in pairs)
+        (a, b, m, f) = (p.act(env, obs)[0] for p in pairs)
         for agent in m:
             np.testing.assert_allclose(m[agent], (a[agent] + b[agent]) / 2, atol=1e-5)
+            np.testing.assert_allclose(f[agent], m[agent], atol=1e-5)
         assert np.abs(a["catcher"] - b["catcher"]).max() > 1e-3
         obs, *_ = env.step(m)
     env.close()
@@ -114,6 +174,13 @@ def test_members_with_other_observations_are_named(tmp_path):
     (other / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has observations"):
         merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "merged"))
+    # Flattened, the committed merge's members are 768 wide; a run of its whole width is not.
+    del config["merge"]
+    config["env"]["thrower_history"] = run_config(GEOMETRIC)["env"]["thrower_history"]
+    (other / "config.json").write_text(json.dumps(config))
+    merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "as_one"))
+    with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has member widths"):
+        merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "flat", flatten=True))
 
 
 def test_merged_pi_star_is_its_members_mean_action(tmp_path):

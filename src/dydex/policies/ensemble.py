@@ -16,6 +16,13 @@ as any other, and `train --init-from` with its widths: `algo.hidden` K times the
 `algo.agent_hidden` for the agents kept one wide (its config.json, which records the members
 under `merge`). It equals the members' mean wherever no member's normalised input passes its clip
 (±10 standard deviations).
+
+A merged checkpoint given to `dydex merge` is one member, its mean action weighed as one; with
+`--flatten` it counts as its members: its block-diagonal networks split back into one network per
+member (`flatten_agent`; their mean is the merged network exactly), so `dydex merge --flatten
+--checkpoints runs/merged runs/cat24` weighs every member alike. The inner layers are written as
+their diagonal blocks (`checkpoints.pack_blocks`; `checkpoints.load` restores them): a merge of K
+members of width h stores K h^2 per inner layer, not (K h)^2.
 """
 
 from __future__ import annotations
@@ -27,10 +34,11 @@ from pathlib import Path
 
 import torch
 
+from dydex.checkpoints import pack_blocks
 from dydex.runs import atomic_save
 from dydex.serialize import write_json
 
-__all__ = ["MergeConfig", "merge", "merge_agent", "merge_human", "shared"]
+__all__ = ["MergeConfig", "flatten_agent", "merge", "merge_agent", "merge_human", "shared"]
 
 
 @dataclass
@@ -43,6 +51,10 @@ class MergeConfig:
     one network; the first one's config.json (its env) is the merged checkpoint's."""
     out: Path = Path("runs/merged")
     """Output run directory: checkpoint.pt (pi*: policy.pt) and config.json."""
+    flatten: bool = False
+    """A merged checkpoint among `checkpoints` counts as its members, each weighed as one of the
+    others (False: as one member, its mean action); its members must be as wide as the others.
+    Agent checkpoints only."""
 
     def __post_init__(self) -> None:
         if len(self.checkpoints) < 2:
@@ -126,6 +138,36 @@ def merge_agent(members: list[dict]) -> dict:
     return state
 
 
+def flatten_agent(state: dict, member_hidden: list[int], k: int) -> list[dict]:
+    """The `k` members of a merged agent (`merge_agent`'s state dict, its members `member_hidden`
+    wide), one state dict each, whose mean action and value are the merged agent's: member j's
+    rows and diagonal blocks, the merged normalisers, its last layer's columns times k and the
+    merged last bias."""
+    members = [
+        {n: v.clone() for n, v in state.items() if not n.startswith(("actor.net.", "critic.net."))}
+        for _ in range(k)
+    ]
+    for net in ("actor.net", "critic.net"):
+        layers = _linear_keys(state, net)
+        widths = [state[f"{layer}.weight"].shape[0] for layer in layers[:-1]]
+        if widths != [k * h for h in member_hidden]:
+            raise ValueError(f"merge: {net} is {widths} wide, not {k} members of {list(member_hidden)}")
+        span = [0, *member_hidden]  # the inputs of layer i are member_hidden[i - 1] per member
+        for j, member in enumerate(members):
+            for i, layer in enumerate(layers):
+                w, b = state[f"{layer}.weight"], state[f"{layer}.bias"]
+                cols = slice(j * span[i], (j + 1) * span[i]) if i else slice(None)
+                if i < len(layers) - 1:
+                    rows = slice(j * member_hidden[i], (j + 1) * member_hidden[i])
+                    member[f"{layer}.weight"], member[f"{layer}.bias"] = (
+                        w[rows, cols].clone(),
+                        b[rows].clone(),
+                    )
+                else:
+                    member[f"{layer}.weight"], member[f"{layer}.bias"] = k * w[:, cols], b.clone()
+    return members
+
+
 def merge_human(members: list[dict]) -> dict:
     """pi*'s state dict (`policies.human.HumanPolicy`) acting with its members' mean action; its
     sigma is their geometric mean, as an agent's log sigma is the members' mean."""
@@ -163,6 +205,8 @@ def _merge_humans(folders: list[Path], out: Path) -> Path:
             )
     states = [load(f / CHECKPOINT, "human policy", weights_only=True, map_location="cpu") for f in folders]
     state = merge_human(states)
+    inner = [layer for layer in _linear_keys(state, "net")[1:-1]]
+    state = pack_blocks(state, inner, len(folders))
     config = copy.deepcopy(configs[0])
     config["policy"]["hidden"] = [len(folders) * h for h in configs[0]["policy"]["hidden"]]
     config["std"] = state["std"].tolist()
@@ -183,6 +227,8 @@ def merge(cfg: MergeConfig) -> Path:
             raise ValueError(
                 f"MergeConfig.checkpoints: {odd} is no pi* (no policy.pt); merge pi* with pi* only"
             )
+        if cfg.flatten:
+            raise ValueError("MergeConfig.flatten: merges of agent checkpoints only, not of pi*")
         return _merge_humans(humans, Path(cfg.out))
     from dydex.checkpoints import load, require_keys
     from dydex.envs.layout import layout_for
@@ -192,11 +238,11 @@ def merge(cfg: MergeConfig) -> Path:
     configs = [run_config(f) for f in files]
     first = configs[0]
     layout = layout_for(run_env_config(files[0])).spans()
-    for f, c in zip(files[1:], configs[1:], strict=True):
+    widths = [_member_widths(c, cfg.flatten) for c in configs]
+    for f, c, w in zip(files[1:], configs[1:], widths[1:], strict=True):
         for what, theirs, ours in (
             ("algorithm", c["algo"]["algo"], first["algo"]["algo"]),
-            ("hidden", c["algo"]["hidden"], first["algo"]["hidden"]),
-            ("agent_hidden", c["algo"].get("agent_hidden", {}), first["algo"].get("agent_hidden", {})),
+            ("member widths", w, widths[0]),
             ("observations", layout_for(run_env_config(f)).spans(), layout),
         ):
             if theirs != ours:
@@ -204,21 +250,53 @@ def merge(cfg: MergeConfig) -> Path:
     blobs = [load(f) for f in files]
     for f, b in zip(files, blobs, strict=True):
         require_keys(b, ("agents",), f)
-    members = {a: [b["agents"][a] for b in blobs] for a in blobs[0]["agents"]}
+    member_hidden = widths[0]
+    members: dict[str, list[dict]] = {a: [] for a in blobs[0]["agents"]}
+    for c, b in zip(configs, blobs, strict=True):
+        for a in members:
+            k = _member_count(c, a) if cfg.flatten else 1
+            members[a] += [b["agents"][a]] if k == 1 else flatten_agent(b["agents"][a], member_hidden[a], k)
     kept = [a for a, m in members.items() if shared(m)]
-    agents = {a: copy.deepcopy(m[0]) if a in kept else merge_agent(m) for a, m in members.items()}
-    member_hidden = {a: first["algo"].get("agent_hidden", {}).get(a, first["algo"]["hidden"]) for a in agents}
-    hidden = [len(files) * h for h in first["algo"]["hidden"]]
-    widths = {a: list(w) if a in kept else [len(files) * h for h in w] for a, w in member_hidden.items()}
+    agents = {
+        a: copy.deepcopy(m[0]) if a in kept else pack_blocks(merge_agent(m), _inner_layers(m[0]), len(m))
+        for a, m in members.items()
+    }
+    count = max(len(m) for m in members.values())
+    widths = {a: list(w) if a in kept else [len(members[a]) * h for h in w] for a, w in member_hidden.items()}
+    hidden = next((widths[a] for a in agents if a not in kept), [count * h for h in first["algo"]["hidden"]])
+    own = [c.get("merge", {}).get("members") if cfg.flatten else None for c in configs]
+    paths = [m for f, o in zip(files, own, strict=True) for m in (o or [str(f)])]
     config = copy.deepcopy(first)
     config["algo"]["hidden"] = hidden
     config["algo"]["agent_hidden"] = {a: w for a, w in widths.items() if w != hidden}
-    config["merge"] = {"members": [str(f) for f in files], "member_hidden": member_hidden, "kept": kept}
-    config["profile"] = f"mean action of {len(files)} checkpoints"
+    config["merge"] = {"members": paths, "member_hidden": member_hidden, "kept": kept}
+    config["profile"] = f"mean action of {count} checkpoints"
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     blob = {"agents": agents} | ({"algorithm": blobs[0]["algorithm"]} if "algorithm" in blobs[0] else {})
     atomic_save(blob, out / "checkpoint.pt")
     write_json(out / "config.json", config)
-    print(json.dumps({"out": str(out), "members": [str(f) for f in files], "kept": kept}))
+    print(json.dumps({"out": str(out), "members": paths, "kept": kept}))
     return out
+
+
+def _member_widths(config: dict, flatten: bool) -> dict[str, list[int]]:
+    """Each agent's hidden widths in a run's config.json, per member where it is a merge and
+    `flatten`."""
+    algo = config["algo"]
+    if flatten and "merge" in config:
+        return {a: list(w) for a, w in config["merge"]["member_hidden"].items()}
+    from dydex.envs.layout import AGENTS
+
+    return {a: list(algo.get("agent_hidden", {}).get(a, algo["hidden"])) for a in AGENTS}
+
+
+def _member_count(config: dict, agent: str) -> int:
+    """How many members the run's `agent` is the mean of (1 unless it is a merge's, not kept)."""
+    merged = config.get("merge")
+    return 1 if merged is None or agent in merged.get("kept", []) else len(merged["members"])
+
+
+def _inner_layers(state: dict) -> list[str]:
+    """The hidden-to-hidden layers of an agent's actor and critic (block-diagonal in a merge)."""
+    return [layer for net in ("actor.net", "critic.net") for layer in _linear_keys(state, net)[1:-1]]
