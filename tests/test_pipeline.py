@@ -16,6 +16,7 @@ from dydex.pipeline import (
     member_runs,
     pipeline,
     prior_runs,
+    rgb_runs,
     rgb_teachers,
 )
 from dydex.policies.human_dagger import BCDaggerConfig
@@ -28,7 +29,7 @@ def _cfg(out) -> PipelineConfig:
     thrower = ScriptedThrowerConfig(rehearsals=1)
     return PipelineConfig(
         out=out,
-        stages=("pi_star", "prior", "ensemble", "catcher", "mappo"),
+        stages=("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb"),
         pi_star=BCDaggerConfig(**small, thrower=thrower),
         prior=ExpertDistillConfig(**small, thrower=thrower),
         prior_seeds=2,
@@ -46,6 +47,9 @@ def _cfg(out) -> PipelineConfig:
         mappo_num_envs=4,
         mappo_iterations=2,
         mappo_critic_warmup=1,
+        rgb=DistillConfig(
+            objects="cube", num_envs=2, rounds=1, steps_per_round=6, epochs=1, minibatch_size=8
+        ),
     )
 
 
@@ -59,7 +63,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     )
     cfg = _cfg(tmp_path)
     report = pipeline(cfg)
-    stages = ["pi_star", "prior", "ensemble", "catcher", "mappo"]
+    stages = ["pi_star", "prior", "ensemble", "catcher", "mappo", "rgb"]
     assert [line.split(":")[0] for line in report.splitlines()] == stages
     for stage in stages:
         assert (tmp_path / stage / "DONE").is_file()
@@ -133,6 +137,29 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     for p in (*passes, *polish):
         pass_ckpt = torch.load(p / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
         assert actor and all(torch.equal(ens_ckpt[k], pass_ckpt[k]) for k in actor)
+    # The RGB student of the catcher stage's pair, a pass from it distilled from the privileged
+    # catcher in rgb mode at the polishing rates, on its thrower, and their merge.
+    student, rgb_pass = tmp_path / "rgb_student1", tmp_path / "rgb_polish1"
+    assert json.loads((student / "config.json").read_text())["distill"]["teacher"] == str(
+        tmp_path / "catcher"
+    )
+    run = json.loads((rgb_pass / "config.json").read_text())
+    assert run["distill"]["init_from"] == str(student / "checkpoint.pt")
+    assert (run["distill"]["seed"], run["distill"]["lr"], run["distill"]["feature_source"]) == (
+        2,
+        1e-4,
+        "rgb",
+    )
+    assert run["distill"]["student_only"] == ["thrower"] and run["env"]["feature_source"] == "rgb"
+    final = json.loads((tmp_path / "rgb" / "config.json").read_text())["merge"]
+    assert final["members"] == [str(p / "checkpoint.pt") for p in (student, rgb_pass)]
+    assert final["kept"] == ["thrower"]
+    assert rgb_runs(dataclasses.replace(cfg, rgb_polish_seeds=()), 2) == (
+        [tmp_path / "rgb_student1", tmp_path / "rgb_student2"],
+        tmp_path / "rgb",
+        [],
+    )
+    assert rgb_runs(cfg, 2)[1] == tmp_path / "rgb_students"
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
     # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
     run = load_run_config(tmp_path / "mappo")
@@ -163,6 +190,8 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, catcher_seeds=())
     with pytest.raises(ValueError, match="PipelineConfig.catcher_polish_seeds"):
         PipelineConfig(out=tmp_path, catcher_polish_seeds=(-1,))
+    with pytest.raises(ValueError, match=r"PipelineConfig.rgb_polish_seeds must be seeds >= 0, got \(-2,\)"):
+        PipelineConfig(out=tmp_path, rgb_polish_seeds=(-2,))
     with pytest.raises(ValueError, match=r"PipelineConfig.catcher_polish_lr .* got \(1e-05, 0.0001\)"):
         PipelineConfig(out=tmp_path, catcher_polish_lr=(1e-5, 1e-4))
 

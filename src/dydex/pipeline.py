@@ -29,7 +29,9 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 pair (the catcher stage's merge), under its filters, starting from its networks; the
                 encoder (`checkpoints/vision`) regresses the geometric features themselves, so the
                 start already reads its inputs. `rgb_students` can make several students, from the
-                merge's members, and merge them
+                merge's members, and merge them. Then a pass from the student distilled from the
+                privileged catcher in rgb mode (`rgb_polish_seeds`, the catcher stage's polishing
+                settings; OUT/rgb_polish<k>), merged with it into OUT/rgb
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
@@ -208,17 +210,45 @@ def stage_mappo(cfg: PipelineConfig, out: Path) -> None:
 
 
 def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.experts.distill import distill_experts
     from dydex.policies.ensemble import MergeConfig, merge
     from dydex.rl.distill import distill
 
     students = rgb_teachers(cfg)
-    runs = member_runs(cfg, "rgb", len(students))
+    runs, base, polish = rgb_runs(cfg, len(students))
     for run, (teacher, others) in zip(runs, students, strict=True):
         distill(
             dataclasses.replace(cfg.rgb, teacher=teacher, teacher_ensemble=others, out=run, seed=cfg.seed)
         )
     if len(runs) > 1:
-        merge(MergeConfig(checkpoints=tuple(runs), out=out))
+        merge(MergeConfig(checkpoints=tuple(runs), out=base))
+    lr, lr_final = cfg.catcher_polish_lr
+    for run, seed in zip(polish, cfg.rgb_polish_seeds, strict=True):
+        distill_experts(
+            dataclasses.replace(
+                cfg.catcher,
+                feature_source="rgb",
+                student_only=("thrower",),
+                init_from=base / "checkpoint.pt",
+                out=run,
+                seed=cfg.seed + seed,
+                lr=lr,
+                lr_final=lr_final,
+            )
+        )
+    if polish:
+        merge(MergeConfig(checkpoints=(base, *polish), out=out))
+
+
+def rgb_runs(cfg: PipelineConfig, students: int) -> tuple[list[Path], Path, list[Path]]:
+    """The RGB stage's run directories: its students, the pair they make (their merge, or the one
+    student) and the passes from that pair, whose merge with it is OUT/rgb. Without passes the
+    students' pair is OUT/rgb itself."""
+    polish = [cfg.out / f"rgb_polish{k}" for k in range(1, len(cfg.rgb_polish_seeds) + 1)]
+    if not polish:
+        return member_runs(cfg, "rgb", students), cfg.out / "rgb", []
+    runs = [cfg.out / f"rgb_student{k}" for k in range(1, students + 1)]
+    return runs, cfg.out / "rgb_students" if students > 1 else runs[0], polish
 
 
 def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:

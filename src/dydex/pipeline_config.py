@@ -121,6 +121,14 @@ class PipelineConfig:
     (docs/results.md): the students of the first pass and of the three passes' mean, 88.4 / 79.2
     and 92.8 / 78.5 % on seed 11, their merge ((1,), (2, 1, 3)) 92.1 / 79.4 %; with the geometric
     target, the merged pair's own student 95.6 / 83.8 % (seed 11, 432 episodes per split)."""
+    rgb_polish_seeds: tuple[int, ...] = (2,)
+    """Passes from the RGB pair (the student, or the students' merge) distilled again from the
+    privileged catcher in rgb mode (the catcher stage's settings, `feature_source` "rgb", at the
+    learning rates `catcher_polish_lr`), one per seed (added to `seed`), in OUT/rgb_polish<k>;
+    OUT/rgb is the merge of that pair and these. The student is then OUT/rgb_student1 (its merge of
+    several OUT/rgb_students). Empty: OUT/rgb is the students' pair. Measured (docs/results.md,
+    study 10): the student and the seed-2 pass merged 96.4 / 87.4 % on seed 0, the student alone
+    95.0 / 86.1 %; with a second pass (seed 3) 95.6 / 86.3 % on seed 11, against 94.2 / 90.3 %."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -134,10 +142,9 @@ class PipelineConfig:
             raise ValueError(
                 f"PipelineConfig.catcher_seeds must be one or more seeds >= 0, got {self.catcher_seeds}"
             )
-        if min(self.catcher_polish_seeds, default=0) < 0:
-            raise ValueError(
-                f"PipelineConfig.catcher_polish_seeds must be seeds >= 0, got {self.catcher_polish_seeds}"
-            )
+        for name in ("catcher_polish_seeds", "rgb_polish_seeds"):
+            if min(getattr(self, name), default=0) < 0:
+                raise ValueError(f"PipelineConfig.{name} must be seeds >= 0, got {getattr(self, name)}")
         lr, lr_final = self.catcher_polish_lr
         if not 0 < lr_final <= lr:
             raise ValueError(

@@ -184,7 +184,8 @@ def test_a_student_init_starts_the_student_with_its_own_widths_and_normalisers(t
     d = Distiller(DistillConfig(**{**cfg.__dict__, "student_init": start}))
     first, _ = load_agents(start, d.env)
     teacher_width = d.teacher["catcher"].actor.net[0].out_features
-    assert d.student["catcher"].actor.net[0].out_features == 768 != teacher_width
+    own_width = config["algo"].get("agent_hidden", {}).get("catcher", config["algo"]["hidden"])[0]
+    assert d.student["catcher"].actor.net[0].out_features == own_width != teacher_width
     assert d.config["algo"]["hidden"] == tuple(config["algo"]["hidden"])
     for a in AGENTS:
         for (name, mine), theirs in zip(
