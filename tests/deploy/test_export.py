@@ -121,3 +121,32 @@ def test_a_changed_model_file_and_a_missing_manifest_are_refused(exports, tmp_pa
         read_manifest(copy)
     with pytest.raises(FileNotFoundError, match="dydex export"):
         read_manifest(tmp_path / "nothing")
+
+
+def test_a_merged_actor_exports_its_block_diagonal_layers_as_blocks():
+    from dydex.deploy.export import BlockLinear, grouped
+    from dydex.policies.ensemble import merge_agent
+    from dydex.rl.config import MAPPOConfig
+    from dydex.rl.mappo import Agent, AgentSpec
+
+    spec = AgentSpec("catcher", obs_dim=7, act_dim=3, state_dim=9)
+    members = []
+    for seed in range(3):
+        torch.manual_seed(seed)
+        agent = Agent(spec, MAPPOConfig(hidden=(8, 6)))
+        for p in agent.parameters():
+            p.data.normal_(0.0, 0.5)
+        members.append(agent)
+    merged = Agent(spec, MAPPOConfig(hidden=(24, 18)))
+    merged.load_state_dict(merge_agent([m.state_dict() for m in members]))
+    blocks = grouped(merged.actor, 3)
+    # The inner layer 24 -> 18 becomes three 8 -> 6 blocks; the first and last stay dense.
+    kinds = [type(m).__name__ for m in blocks.net if not isinstance(m, torch.nn.ELU)]
+    assert kinds == ["Linear", "BlockLinear", "Linear"]
+    assert blocks.net[2].blocks.shape == (3, 8, 6)
+    obs = torch.randn(32, 7)
+    with torch.no_grad():
+        torch.testing.assert_close(blocks(obs), merged.actor(obs), atol=1e-6, rtol=1e-6)
+    # A layer that is not block-diagonal, and one member, are left as they are.
+    assert not any(isinstance(m, BlockLinear) for m in grouped(members[0].actor, 2).net)
+    assert grouped(merged.actor, 1) is merged.actor

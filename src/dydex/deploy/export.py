@@ -9,6 +9,9 @@ compiled MuJoCo scene, for the runtime's kinematic self-collision check) and `ma
 (`dydex.deploy.manifest`). Everything is read from the checkpoint's own config.json: its env's
 layout, action filter, history and feature source; the robot's joints, limits and camera.
 
+A `dydex merge` agent's inner layers are block-diagonal (one block per member): they are exported
+as one batched product over the blocks (`grouped`), K times less work than the dense layer.
+
 The export checks itself: onnxruntime and torch are run on random inputs of each model and the
 largest difference is recorded (`parity` in the manifest); above `tolerance` it is an error.
 """
@@ -71,6 +74,46 @@ def _export_onnx(module: torch.nn.Module, example: torch.Tensor, path: Path, nam
             dynamic_axes={names[0]: {0: "batch"}, names[1]: {0: "batch"}},
             opset_version=OPSET,
         )
+
+
+class BlockLinear(torch.nn.Module):
+    """A block-diagonal linear layer as its K blocks: x (N, K in) -> (N, K out), one batched
+    matrix product (the dense layer's output exactly, without its zero blocks' work)."""
+
+    def __init__(self, linear: torch.nn.Linear, k: int) -> None:
+        super().__init__()
+        out, inp = linear.weight.shape[0] // k, linear.weight.shape[1] // k
+        w = linear.weight.detach()
+        blocks = torch.stack([w[i * out : (i + 1) * out, i * inp : (i + 1) * inp].T for i in range(k)])
+        self.register_buffer("blocks", blocks.contiguous())  # (K, in, out)
+        self.register_buffer("bias", linear.bias.detach().clone())
+        self.k, self.inp = k, inp
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n = x.shape[0]
+        y = torch.matmul(x.reshape(n, self.k, self.inp).transpose(0, 1), self.blocks)  # (K, N, out)
+        return y.transpose(0, 1).reshape(n, -1) + self.bias
+
+
+def grouped(actor: torch.nn.Module, k: int) -> torch.nn.Module:
+    """A copy of `actor` whose inner linear layers that are block-diagonal in `k` blocks (a merge
+    of k members, `dydex merge`) are `BlockLinear`; the actor itself when k is 1."""
+    import copy
+
+    if k <= 1:
+        return actor
+    actor = copy.deepcopy(actor)
+    layers = [i for i, m in enumerate(actor.net) if isinstance(m, torch.nn.Linear)]
+    for i in layers[1:-1]:
+        w = actor.net[i].weight.detach()
+        rows, cols = w.shape
+        if rows % k or cols % k:
+            continue
+        r, c = rows // k, cols // k
+        blocks = [w[j * r : (j + 1) * r, j * c : (j + 1) * c] for j in range(k)]
+        if torch.equal(torch.block_diag(*blocks), w):
+            actor.net[i] = BlockLinear(actor.net[i], k)
+    return actor
 
 
 def parity(module: torch.nn.Module, path: Path, inputs: np.ndarray) -> float:
@@ -173,7 +216,7 @@ def export(cfg: ExportConfig) -> dict[str, Any]:
 
     from dydex.assets.objects import CATALOGUE, resolve_objects
     from dydex.envs.handover import HandoverEnv
-    from dydex.eval.evaluate import checkpoint_file, load_algorithm, run_env_config
+    from dydex.eval.evaluate import checkpoint_file, load_algorithm, run_config, run_env_config
 
     file = checkpoint_file(cfg.checkpoint)
     run_env = run_env_config(file, randomization=False)
@@ -196,10 +239,12 @@ def export(cfg: ExportConfig) -> dict[str, Any]:
     try:
         mapping = view_mapping(view, env)
         policies, checks = {}, {}
+        merged = run_config(file).get("merge", {})
         for name, actor in actors.items():
             dim = int(actor.obs_norm.mean.numel())
             path = tmp / f"{name}.onnx"
-            _export_onnx(actor, torch.zeros(1, dim), path, ("obs", "action"))
+            k = 1 if name in merged.get("kept", []) else len(merged.get("members", ()))
+            _export_onnx(grouped(actor, k), torch.zeros(1, dim), path, ("obs", "action"))
             # Inputs spread like observations: the normaliser's mean +- 3 of its standard deviations.
             mean, std = actor.obs_norm.mean.numpy(), np.sqrt(actor.obs_norm.var.numpy())
             probe = (mean + std * rng.uniform(-3, 3, (cfg.check_samples, dim))).astype(np.float32)
