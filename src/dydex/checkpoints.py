@@ -64,21 +64,27 @@ BLOCKS = ".weight_blocks"
 """The suffix of a block-diagonal weight written as its blocks (`pack_blocks`)."""
 
 
-def pack_blocks(state: dict, names: list[str], k: int) -> dict:
-    """`state` with each `<name>.weight` of `names` that is block-diagonal in `k` equal blocks
-    (everything off them exactly zero) written as `<name>.weight_blocks`, shape (k, out/k, in/k);
-    a weight that is not stays as it is."""
+def diagonal_blocks(w: Any, k: int) -> Any:
+    """The `k` equal diagonal blocks of the matrix `w`, shape (k, rows/k, cols/k), where everything
+    off them is exactly zero; None where it is not block-diagonal so."""
     import torch
 
+    rows, cols = w.shape
+    if k < 1 or rows % k or cols % k:
+        return None
+    r, c = rows // k, cols // k
+    blocks = torch.stack([w[i * r : (i + 1) * r, i * c : (i + 1) * c] for i in range(k)])
+    return blocks if torch.equal(torch.block_diag(*blocks), w) else None
+
+
+def pack_blocks(state: dict, names: list[str], k: int) -> dict:
+    """`state` with each `<name>.weight` of `names` that is block-diagonal in `k` equal blocks
+    (`diagonal_blocks`) written as `<name>.weight_blocks`, shape (k, out/k, in/k); a weight that
+    is not stays as it is."""
     packed = {}
     for name in names:
-        w = state[f"{name}.weight"]
-        rows, cols = w.shape
-        if rows % k or cols % k:
-            continue
-        r, c = rows // k, cols // k
-        blocks = torch.stack([w[i * r : (i + 1) * r, i * c : (i + 1) * c] for i in range(k)])
-        if torch.equal(torch.block_diag(*blocks), w):
+        blocks = diagonal_blocks(state[f"{name}.weight"], k)
+        if blocks is not None:
             packed[f"{name}.weight"] = blocks.clone()
     # The keys keep their order, as a state dict's do.
     return {

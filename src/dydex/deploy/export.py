@@ -80,14 +80,11 @@ class BlockLinear(torch.nn.Module):
     """A block-diagonal linear layer as its K blocks: x (N, K in) -> (N, K out), one batched
     matrix product (the dense layer's output exactly, without its zero blocks' work)."""
 
-    def __init__(self, linear: torch.nn.Linear, k: int) -> None:
+    def __init__(self, blocks: torch.Tensor, bias: torch.Tensor) -> None:
         super().__init__()
-        out, inp = linear.weight.shape[0] // k, linear.weight.shape[1] // k
-        w = linear.weight.detach()
-        blocks = torch.stack([w[i * out : (i + 1) * out, i * inp : (i + 1) * inp].T for i in range(k)])
-        self.register_buffer("blocks", blocks.contiguous())  # (K, in, out)
-        self.register_buffer("bias", linear.bias.detach().clone())
-        self.k, self.inp = k, inp
+        self.register_buffer("blocks", blocks.transpose(1, 2).contiguous())  # (K, in, out)
+        self.register_buffer("bias", bias.detach().clone())
+        self.k, self.inp = blocks.shape[0], blocks.shape[2]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = x.shape[0]
@@ -100,19 +97,16 @@ def grouped(actor: torch.nn.Module, k: int) -> torch.nn.Module:
     of k members, `dydex merge`) are `BlockLinear`; the actor itself when k is 1."""
     import copy
 
+    from dydex.checkpoints import diagonal_blocks
+
     if k <= 1:
         return actor
     actor = copy.deepcopy(actor)
     layers = [i for i, m in enumerate(actor.net) if isinstance(m, torch.nn.Linear)]
     for i in layers[1:-1]:
-        w = actor.net[i].weight.detach()
-        rows, cols = w.shape
-        if rows % k or cols % k:
-            continue
-        r, c = rows // k, cols // k
-        blocks = [w[j * r : (j + 1) * r, j * c : (j + 1) * c] for j in range(k)]
-        if torch.equal(torch.block_diag(*blocks), w):
-            actor.net[i] = BlockLinear(actor.net[i], k)
+        blocks = diagonal_blocks(actor.net[i].weight.detach(), k)
+        if blocks is not None:
+            actor.net[i] = BlockLinear(blocks, actor.net[i].bias)
     return actor
 
 

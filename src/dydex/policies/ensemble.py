@@ -205,8 +205,7 @@ def _merge_humans(folders: list[Path], out: Path) -> Path:
             )
     states = [load(f / CHECKPOINT, "human policy", weights_only=True, map_location="cpu") for f in folders]
     state = merge_human(states)
-    inner = [layer for layer in _linear_keys(state, "net")[1:-1]]
-    state = pack_blocks(state, inner, len(folders))
+    state = pack_blocks(state, _linear_keys(state, "net")[1:-1], len(folders))
     config = copy.deepcopy(configs[0])
     config["policy"]["hidden"] = [len(folders) * h for h in configs[0]["policy"]["hidden"]]
     config["std"] = state["std"].tolist()
