@@ -211,6 +211,7 @@ def export(cfg: ExportConfig) -> dict[str, Any]:
     from dydex.assets.objects import CATALOGUE, resolve_objects
     from dydex.envs.handover import HandoverEnv
     from dydex.eval.evaluate import checkpoint_file, load_algorithm, run_config, run_env_config
+    from dydex.policies.ensemble import member_count
 
     file = checkpoint_file(cfg.checkpoint)
     run_env = run_env_config(file, randomization=False)
@@ -233,12 +234,12 @@ def export(cfg: ExportConfig) -> dict[str, Any]:
     try:
         mapping = view_mapping(view, env)
         policies, checks = {}, {}
-        merged = run_config(file).get("merge", {})
+        config = run_config(file)
         for name, actor in actors.items():
             dim = int(actor.obs_norm.mean.numel())
             path = tmp / f"{name}.onnx"
-            k = 1 if name in merged.get("kept", []) else len(merged.get("members", ()))
-            _export_onnx(grouped(actor, k), torch.zeros(1, dim), path, ("obs", "action"))
+            members = member_count(config, name)  # a merge's block-diagonal layers go out as blocks
+            _export_onnx(grouped(actor, members), torch.zeros(1, dim), path, ("obs", "action"))
             # Inputs spread like observations: the normaliser's mean +- 3 of its standard deviations.
             mean, std = actor.obs_norm.mean.numpy(), np.sqrt(actor.obs_norm.var.numpy())
             probe = (mean + std * rng.uniform(-3, 3, (cfg.check_samples, dim))).astype(np.float32)

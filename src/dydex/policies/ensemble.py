@@ -38,7 +38,7 @@ from dydex.checkpoints import pack_blocks
 from dydex.runs import atomic_save
 from dydex.serialize import write_json
 
-__all__ = ["MergeConfig", "flatten_agent", "merge", "merge_agent", "merge_human", "shared"]
+__all__ = ["MergeConfig", "flatten_agent", "member_count", "merge", "merge_agent", "merge_human", "shared"]
 
 
 @dataclass
@@ -253,7 +253,7 @@ def merge(cfg: MergeConfig) -> Path:
     members: dict[str, list[dict]] = {a: [] for a in blobs[0]["agents"]}
     for c, b in zip(configs, blobs, strict=True):
         for a in members:
-            k = _member_count(c, a) if cfg.flatten else 1
+            k = member_count(c, a) if cfg.flatten else 1
             members[a] += [b["agents"][a]] if k == 1 else flatten_agent(b["agents"][a], member_hidden[a], k)
     kept = [a for a, m in members.items() if shared(m)]
     agents = {
@@ -290,7 +290,7 @@ def _member_widths(config: dict, flatten: bool) -> dict[str, list[int]]:
     return {a: list(algo.get("agent_hidden", {}).get(a, algo["hidden"])) for a in AGENTS}
 
 
-def _member_count(config: dict, agent: str) -> int:
+def member_count(config: dict, agent: str) -> int:
     """How many members the run's `agent` is the mean of (1 unless it is a merge's, not kept)."""
     merged = config.get("merge")
     return 1 if merged is None or agent in merged.get("kept", []) else len(merged["members"])
