@@ -12,6 +12,7 @@ from dydex.eval.metrics import (
     flight_apex,
     jerk_rms,
     path_curvature,
+    release_step,
     summarise,
     throw_figures,
     throw_window,
@@ -150,5 +151,10 @@ def test_throw_figures_window_and_release():
     expected_apex = p[5:21, 2].max() - p[5, 2]
     assert figures["apex"] == pytest.approx(expected_apex)
     assert figures["curvature"] > 0
+    assert release_step(catcher, thrower) == 5
+    # A touch of the thrower after the catch does not move the release; none before it: state 0.
+    assert release_step(catcher, thrower | _flags(steps, [25])) == 5
+    assert release_step(catcher, _flags(steps, [22])) == 0
     never = throw_figures(q, p, np.zeros(steps, bool), np.ones(steps, bool), dt)
+    assert release_step(np.zeros(steps, bool), np.ones(steps, bool)) == steps
     assert np.isnan(never["apex"]) and np.isnan(never["curvature"])

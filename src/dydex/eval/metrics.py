@@ -132,6 +132,14 @@ def throw_window(catcher_contact: np.ndarray) -> int:
     return int(touched[0]) if touched.size else len(catcher_contact)
 
 
+def release_step(catcher_contact: np.ndarray, thrower_contact: np.ndarray) -> int:
+    """The state index at which the object leaves the thrower's hand: the step after the last one in
+    the throw window at which the thrower touched it (state k + 1 follows step k); 0 if it never
+    did. Shapes: (T,) bool each."""
+    held = np.flatnonzero(np.asarray(thrower_contact, dtype=bool)[: throw_window(catcher_contact)])
+    return int(held[-1]) + 1 if held.size else 0
+
+
 def jerk_rms(q: np.ndarray, dt: float) -> float:
     """RMS jerk (rad/s^3) of joint positions sampled every `dt` s. q Shape: (T, n_joints)."""
     q = np.asarray(q, dtype=float)
@@ -185,10 +193,7 @@ def throw_figures(
         dt: control period (s).
     """
     window = throw_window(catcher_contact)
-    thrower_contact = np.asarray(thrower_contact, dtype=bool)
-    held = np.flatnonzero(thrower_contact[:window])
-    # State k + 1 follows step k: the object leaves the hand after the last step it was touched.
-    release = int(held[-1]) + 1 if held.size else 0
+    release = release_step(catcher_contact, thrower_contact)
     end = window  # the state after the last step of the window
     figures = {"jerk_rms": jerk_rms(q_arm[: max(window, 1)], dt)}
     if release < end:
