@@ -3,10 +3,10 @@
 A learned thrower has no clock: it decides from its observation when the back-swing ends and the
 forward swing starts, so its release time can depend on the object it sees. This script runs
 `dydex eval`'s env (its objects, seeds and episode budgets) with a checkpoint's pair and records,
-per episode, the release: the step after the last one at which the thrower's hand touches the
-object before the catcher's first touch (`dydex.eval.metrics.release_step`, the release of the
-eval's human-likeness figures). An episode whose thrower still touches the object at its last
-step with no catch counts as "not released". Per object it prints the median and 90th percentile release time (s from the episode's
+per episode, the release (`Outcome.release`: the step after the last one at which the thrower's
+hand touches the object before the catcher's first touch, the release of the eval's human-likeness
+figures). An episode whose thrower still touches the object at its last step with no catch counts
+as "not released". Per object it prints the median and 90th percentile release time (s from the episode's
 start), the share not released, and the success rate of the released episodes in each bin of
 release time (`--bins`, s).
 
@@ -21,17 +21,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-
-
-def released(catcher: np.ndarray, thrower: np.ndarray) -> int | None:
-    """One episode's release step (`eval.metrics.release_step`) from its per-step contact flags
-    (Shape: (T,) bool each), or None when the thrower still holds the object at the last step and
-    the catcher never touched it."""
-    from dydex.eval.metrics import release_step
-
-    if not catcher.any() and thrower[-1]:
-        return None
-    return release_step(catcher, thrower)
 
 
 def summarise(episodes: list[tuple[int | None, bool]], dt: float, bins: list[float]) -> dict:
@@ -55,7 +44,7 @@ def summarise(episodes: list[tuple[int | None, bool]], dt: float, bins: list[flo
 
 
 def run(args) -> dict:
-    from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env
+    from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env, rollout
 
     cfg = EvalConfig(
         checkpoint=args.checkpoint,
@@ -66,26 +55,11 @@ def run(args) -> dict:
         human_policy=None,
     )
     env, per_env = make_eval_env(cfg)
-    pair = PolicyPair(checkpoint_file(cfg.checkpoint), env)
-    n, T = env.num_envs, env.max_episode_length
-    names = [o.name for o in env.objects]
-    per_env = np.broadcast_to(np.asarray(per_env, dtype=int), (n,))
-    catcher, thrower = np.zeros((T, n), dtype=bool), np.zeros((T, n), dtype=bool)
-    finished = np.zeros(n, dtype=int)
-    episodes: dict[str, list[tuple[int | None, bool]]] = {}
-    obs = env.reset(seed=cfg.seed)
-    while (finished < per_env).any():
-        k = env.episode_length.copy()
-        actions, _ = pair.act(env, obs)
-        obs, _, _, _, info = env.step(actions)
-        catcher[k, np.arange(n)] = info["contact"]["catcher"]
-        thrower[k, np.arange(n)] = info["contact"]["thrower"]
-        for i in np.flatnonzero(info["done"] & (finished < per_env)):
-            length = k[i] + 1
-            r = released(catcher[:length, i], thrower[:length, i])
-            episodes.setdefault(names[env.object_index[i]], []).append((r, bool(info["success"][i])))
-            finished[i] += 1
+    result = rollout(env, PolicyPair(checkpoint_file(cfg.checkpoint), env), per_env, cfg.seed)
     env.close()
+    episodes: dict[str, list[tuple[int | None, bool]]] = {}
+    for o in result.outcomes:
+        episodes.setdefault(o.object, []).append((o.release, o.success))
     return {name: summarise(eps, env.step_dt, args.bins) for name, eps in episodes.items()}
 
 

@@ -195,3 +195,18 @@ def test_evaluation_never_uses_the_training_curriculum(tmp_path):
     (run / "config.json").write_text(json.dumps(config))
     env, _ = make_eval_env(_small(tmp_path, checkpoint=run))
     assert env.cfg.catch_start_prob == 0.0 and not env.catch_start.any()
+
+
+def test_every_outcome_knows_its_release():
+    from dydex.eval.evaluate import PolicyPair, checkpoint_file, make_eval_env, rollout
+
+    cfg = _small(Path("unused"))
+    env, per_env = make_eval_env(cfg)
+    outcomes = rollout(env, PolicyPair(checkpoint_file(CHECKPOINT), env), per_env, cfg.seed).outcomes
+    env.close()
+    assert len(outcomes) == 4
+    for o in outcomes:
+        # The committed pair throws the cube and the sphere: released inside the episode.
+        assert o.release is not None and 0 < o.release < o.length
+    # The scripted thrower's back-swing and swing take 0.82 s: the learned one lets go about then.
+    assert all(0.5 < o.release * env.step_dt < 1.5 for o in outcomes)

@@ -29,7 +29,7 @@ import torch
 from dydex.checkpoints import CheckpointError, candidates, load, require_keys
 from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import FAILURES, HandoverEnv
-from dydex.eval.metrics import Outcome, episode_outcome, summarise, throw_figures, throw_window
+from dydex.eval.metrics import Outcome, episode_outcome, release_step, summarise, throw_figures, throw_window
 from dydex.eval.report import markdown, to_csv
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, gaussian_kl
@@ -223,6 +223,7 @@ def rollout(
                     raise RuntimeError("episode_outcome disagrees with the env's success flag")
                 path = rec_p[: length + 1, i].copy()
                 outcome.human = throw_figures(rec_q[:length, i], path, c, t, env.step_dt)
+                outcome.release = None if not c.any() and t[-1] else release_step(c, t)
                 if measure_kl:
                     window = max(throw_window(c), 1)
                     outcome.human["kl_human"] = float(np.mean(rec_kl[:window, i]))

@@ -50,6 +50,9 @@ class Outcome:
     """Object position before each step and after the last (m), if kept. Shape: (T + 1, 3)."""
     target: np.ndarray | None = None
     """p_target (m), if kept. Shape: (3,)."""
+    release: int | None = None
+    """State index at which the object left the thrower's hand (`release_step`); None when the
+    thrower still held it at the last step and the catcher never touched it (not thrown)."""
 
 
 def episode_outcome(
