@@ -2,13 +2,13 @@
 
 A learned thrower has no clock: it decides from its observation when the back-swing ends and the
 forward swing starts, so its release time can depend on the object it sees. This script runs
-`dydex eval`'s env (its objects, seeds and episode budgets) with a checkpoint's pair and records,
-per episode, the release (`Outcome.release`: the step after the last one at which the thrower's
-hand touches the object before the catcher's first touch, the release of the eval's human-likeness
-figures). An episode whose thrower still touches the object at its last step with no catch counts
-as "not released". Per object it prints the median and 90th percentile release time (s from the episode's
-start), the share not released, and the success rate of the released episodes in each bin of
-release time (`--bins`, s).
+`dydex eval`'s rollout (its env, objects, seeds and episode budgets) with a checkpoint's pair and
+reads each episode's release (`Outcome.release`: the step after the last one at which the
+thrower's hand touches the object before the catcher's first touch, the release of the eval's
+human-likeness figures); an episode whose thrower still holds the object at its last step with no
+catch is "not released". Per object it prints the median and 90th percentile release time (s from
+the episode's start), the share not released, and the success rate of the released episodes in
+each bin of release time (`--bins`, s).
 
     python benchmarks/release_time.py --checkpoint checkpoints/mappo_cpu_geometric \
         --objects cube,cuboid_b,bottle,sugar_box --episodes 48 --seed 0
