@@ -13,6 +13,7 @@ dydex train --resume runs/RUN                # continue a run exactly, with its 
 dydex pipeline --out runs/pipeline            # every stage from nothing to the evaluated policies
 dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
 dydex merge --checkpoints runs/a runs/b runs/c --out runs/merged   # one checkpoint: their mean action
+dydex split --checkpoint runs/merged --out runs/split   # and back: runs/split/member<k>
 dydex export --checkpoint checkpoints/mappo_rgb --out out/export/mappo_rgb   # ONNX + manifest.json
 dydex deploy sim --export out/export/mappo_rgb --episodes 20 --eval          # the runtime drives the sim
 
@@ -56,7 +57,7 @@ from dydex.eval.view import ViewConfig, view
 from dydex.experts.distill import ExpertDistillConfig, distill_experts
 from dydex.experts.mix import MixConfig, mix
 from dydex.pipeline import PipelineConfig, pipeline
-from dydex.policies.ensemble import MergeConfig, merge
+from dydex.policies.ensemble import MergeConfig, SplitConfig, merge, split
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.policies.human_dagger import BCDaggerConfig, dagger_bc
 from dydex.rl.distill import DistillConfig, distill
@@ -74,6 +75,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "pipeline": (PipelineConfig, pipeline),
     "demo": (DemoConfig, demo),
     "merge": (MergeConfig, merge),
+    "split": (SplitConfig, split),
     "plot curves": (CurvesConfig, curves),
     "plot sweep": (SweepConfig, sweep),
     "plot trajectories": (TrajectoriesConfig, trajectories),

@@ -15,7 +15,7 @@ from dydex import cli
 from dydex.checkpoints import expand_blocks, load, pack_blocks
 from dydex.envs.handover import HandoverEnv
 from dydex.eval.evaluate import PolicyPair, run_config, run_env_config
-from dydex.policies.ensemble import MergeConfig, flatten_agent, merge, merge_agent
+from dydex.policies.ensemble import MergeConfig, SplitConfig, flatten_agent, merge, merge_agent, split
 from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec
@@ -164,6 +164,39 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
         assert np.abs(a["catcher"] - b["catcher"]).max() > 1e-3
         obs, *_ = env.step(m)
     env.close()
+
+
+def test_split_members_act_as_the_merge_and_merge_back(tmp_path):
+    # The committed pair is a merge of three catchers with one thrower kept.
+    runs = split(SplitConfig(checkpoint=GEOMETRIC, out=tmp_path / "split"))
+    committed = run_config(GEOMETRIC)
+    widths = committed["merge"]["member_hidden"]
+    assert runs == [tmp_path / "split" / f"member{k}" for k in (1, 2, 3)]
+    thrower = torch.load(GEOMETRIC / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+    for run in runs:
+        config = run_config(run)
+        assert "merge" not in config and config["env"] == committed["env"]
+        assert config["algo"]["hidden"] == widths["catcher"]
+        assert config["algo"]["agent_hidden"] == {"thrower": widths["thrower"]}
+        state = load(run / "checkpoint.pt")["agents"]
+        assert all(torch.equal(v, thrower[k]) for k, v in state["thrower"].items())
+        assert state["catcher"]["actor.net.2.weight"].shape == (widths["catcher"][1], widths["catcher"][0])
+    cli.main(["merge", "--checkpoints", *map(str, runs), "--out", str(tmp_path / "again")])
+    assert run_config(tmp_path / "again")["merge"]["kept"] == ["thrower"]
+    env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=0)
+    obs = env.reset(seed=0)
+    members = [PolicyPair(r, env) for r in runs]
+    merged, again = PolicyPair(GEOMETRIC, env), PolicyPair(tmp_path / "again", env)
+    for _ in range(10):
+        m = merged.act(env, obs)[0]
+        acts = [p.act(env, obs)[0]["catcher"] for p in members]
+        np.testing.assert_allclose(np.mean(acts, axis=0), m["catcher"], atol=1e-5)
+        np.testing.assert_allclose(again.act(env, obs)[0]["catcher"], m["catcher"], atol=1e-5)
+        assert np.abs(acts[0] - acts[1]).max() > 1e-3  # the members differ
+        obs, *_ = env.step(m)
+    env.close()
+    with pytest.raises(ValueError, match=f"SplitConfig.checkpoint: {runs[0]}/checkpoint.pt is no merge"):
+        split(SplitConfig(checkpoint=runs[0], out=tmp_path / "none"))
 
 
 def test_members_with_other_observations_are_named(tmp_path):

@@ -23,6 +23,14 @@ member (`flatten_agent`; their mean is the merged network exactly), so `dydex me
 --checkpoints runs/merged runs/cat24` weighs every member alike. The inner layers are written as
 their diagonal blocks (`checkpoints.pack_blocks`; `checkpoints.load` restores them): a merge of K
 members of width h stores K h^2 per inner layer, not (K h)^2.
+
+`dydex split` writes a merged checkpoint's members as run directories of their own, to train
+one member further (`distill --init-from`, `experts distill --init-from`) and merge them again:
+
+    dydex split --checkpoint checkpoints/mappo_cpu_geometric --out runs/split   # runs/split/member<k>
+
+Member k holds the kept agents as they are and member k of the others (`flatten_agent`); the
+members' mean action is the merged checkpoint's.
 """
 
 from __future__ import annotations
@@ -38,7 +46,17 @@ from dydex.checkpoints import pack_blocks
 from dydex.runs import atomic_save
 from dydex.serialize import write_json
 
-__all__ = ["MergeConfig", "flatten_agent", "member_count", "merge", "merge_agent", "merge_human", "shared"]
+__all__ = [
+    "MergeConfig",
+    "SplitConfig",
+    "flatten_agent",
+    "member_count",
+    "merge",
+    "merge_agent",
+    "merge_human",
+    "shared",
+    "split",
+]
 
 
 @dataclass
@@ -299,3 +317,50 @@ def member_count(config: dict, agent: str) -> int:
 def _inner_layers(state: dict) -> list[str]:
     """The hidden-to-hidden layers of an agent's actor and critic (block-diagonal in a merge)."""
     return [layer for net in ("actor.net", "critic.net") for layer in _linear_keys(state, net)[1:-1]]
+
+
+@dataclass
+class SplitConfig:
+    """Write a merged checkpoint's members as run directories of their own (module doc)."""
+
+    checkpoint: Path = Path("checkpoints/mappo_cpu_geometric")
+    """A `dydex merge` checkpoint (`checkpoint.pt` or its run directory) of agents."""
+    out: Path = Path("runs/split")
+    """Output folder: OUT/member<k>, k = 1 ... the member count, each a checkpoint.pt and config.json."""
+
+
+def split(cfg: SplitConfig) -> list[Path]:
+    """Write the members of `cfg.checkpoint`; return their run directories."""
+    from dydex.checkpoints import load, require_keys
+    from dydex.eval.evaluate import checkpoint_file, run_config
+
+    file = checkpoint_file(Path(cfg.checkpoint))
+    config = run_config(file)
+    if "merge" not in config:
+        raise ValueError(f"SplitConfig.checkpoint: {file} is no merge (its config.json has no 'merge')")
+    blob = load(file)
+    require_keys(blob, ("agents",), file)
+    member_hidden = config["merge"]["member_hidden"]
+    kept = config["merge"].get("kept", [])
+    k = len(config["merge"]["members"])
+    split_agents = {
+        a: [state] * k if a in kept else flatten_agent(state, member_hidden[a], k)
+        for a, state in blob["agents"].items()
+    }
+    merged = [a for a in split_agents if a not in kept]
+    hidden = list(member_hidden[merged[0]]) if merged else list(config["algo"]["hidden"])
+    runs = []
+    for j in range(k):
+        member = copy.deepcopy({key: v for key, v in config.items() if key != "merge"})
+        member["algo"]["hidden"] = hidden
+        member["algo"]["agent_hidden"] = {a: list(w) for a, w in member_hidden.items() if list(w) != hidden}
+        member["profile"] = f"member {j + 1} of {k} of {file}"
+        run = Path(cfg.out) / f"member{j + 1}"
+        run.mkdir(parents=True, exist_ok=True)
+        agents = {a: states[j] for a, states in split_agents.items()}
+        extra = {"algorithm": blob["algorithm"]} if "algorithm" in blob else {}
+        atomic_save({"agents": agents} | extra, run / "checkpoint.pt")
+        write_json(run / "config.json", member)
+        runs.append(run)
+    print(json.dumps({"checkpoint": str(file), "members": [str(r) for r in runs], "kept": kept}))
+    return runs
