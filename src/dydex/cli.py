@@ -14,6 +14,7 @@ dydex pipeline --out runs/pipeline            # every stage from nothing to the 
 dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episodes 1000
 dydex merge --checkpoints runs/a runs/b runs/c --out runs/merged   # one checkpoint: their mean action
 dydex split --checkpoint runs/merged --out runs/split   # and back: runs/split/member<k>
+dydex pair --thrower runs/a --catcher runs/b --out runs/ab   # a's thrower, b's catcher
 dydex export --checkpoint checkpoints/mappo_rgb --out out/export/mappo_rgb   # ONNX + manifest.json
 dydex deploy sim --export out/export/mappo_rgb --episodes 20 --eval          # the runtime drives the sim
 
@@ -57,7 +58,7 @@ from dydex.eval.view import ViewConfig, view
 from dydex.experts.distill import ExpertDistillConfig, distill_experts
 from dydex.experts.mix import MixConfig, mix
 from dydex.pipeline import PipelineConfig, pipeline
-from dydex.policies.ensemble import MergeConfig, SplitConfig, merge, split
+from dydex.policies.ensemble import MergeConfig, PairConfig, SplitConfig, merge, pair, split
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.policies.human_dagger import BCDaggerConfig, dagger_bc
 from dydex.rl.distill import DistillConfig, distill
@@ -76,6 +77,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "demo": (DemoConfig, demo),
     "merge": (MergeConfig, merge),
     "split": (SplitConfig, split),
+    "pair": (PairConfig, pair),
     "plot curves": (CurvesConfig, curves),
     "plot sweep": (SweepConfig, sweep),
     "plot trajectories": (TrajectoriesConfig, trajectories),

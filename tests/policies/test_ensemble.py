@@ -15,7 +15,16 @@ from dydex import cli
 from dydex.checkpoints import expand_blocks, load, pack_blocks
 from dydex.envs.handover import HandoverEnv
 from dydex.eval.evaluate import PolicyPair, run_config, run_env_config
-from dydex.policies.ensemble import MergeConfig, SplitConfig, flatten_agent, merge, merge_agent, split
+from dydex.policies.ensemble import (
+    MergeConfig,
+    PairConfig,
+    SplitConfig,
+    flatten_agent,
+    merge,
+    merge_agent,
+    pair,
+    split,
+)
 from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec
@@ -166,7 +175,7 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
     env.close()
 
 
-def test_split_members_act_as_the_merge_and_merge_back(tmp_path):
+def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path):
     # The committed pair is a merge of three catchers with one thrower kept.
     runs = split(SplitConfig(checkpoint=GEOMETRIC, out=tmp_path / "split"))
     committed = run_config(GEOMETRIC)
@@ -197,6 +206,24 @@ def test_split_members_act_as_the_merge_and_merge_back(tmp_path):
     env.close()
     with pytest.raises(ValueError, match=f"SplitConfig.checkpoint: {runs[0]}/checkpoint.pt is no merge"):
         split(SplitConfig(checkpoint=runs[0], out=tmp_path / "none"))
+    # A pair of the merge's thrower and member 2's catcher acts as each of them.
+    cli.main(["pair", "--thrower", str(GEOMETRIC), "--catcher", str(runs[1]), "--out", str(tmp_path / "ab")])
+    config = run_config(tmp_path / "ab")
+    assert config["algo"]["hidden"] == widths["catcher"] and "merge" not in config
+    env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=1)
+    obs = env.reset(seed=1)
+    ab, second = PolicyPair(tmp_path / "ab", env), PolicyPair(runs[1], env)
+    for _ in range(5):
+        a, m = ab.act(env, obs)[0], merged.act(env, obs)[0]
+        np.testing.assert_allclose(a["thrower"], m["thrower"], atol=1e-6)
+        np.testing.assert_allclose(a["catcher"], second.act(env, obs)[0]["catcher"], atol=1e-6)
+        obs, *_ = env.step(a)
+    env.close()
+    other = run_config(runs[0])
+    other["env"]["catcher_history"] = 2
+    (runs[0] / "config.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match=f"PairConfig.catcher: {runs[0]}/checkpoint.pt has observations"):
+        pair(PairConfig(thrower=GEOMETRIC, catcher=runs[0], out=tmp_path / "bad"))
 
 
 def test_members_with_other_observations_are_named(tmp_path):

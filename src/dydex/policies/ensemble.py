@@ -30,7 +30,10 @@ one member further (`distill --init-from`, `experts distill --init-from`) and me
     dydex split --checkpoint checkpoints/mappo_cpu_geometric --out runs/split   # runs/split/member<k>
 
 Member k holds the kept agents as they are and member k of the others (`flatten_agent`); the
-members' mean action is the merged checkpoint's.
+members' mean action is the merged checkpoint's. `dydex pair` puts one checkpoint's thrower beside
+another's catcher (one observation layout), to train one agent on the other's behaviour:
+
+    dydex pair --thrower runs/thrower_pass --catcher runs/split/member1 --out runs/paired
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from dydex.serialize import write_json
 
 __all__ = [
     "MergeConfig",
+    "PairConfig",
     "SplitConfig",
     "flatten_agent",
     "member_count",
@@ -364,3 +368,57 @@ def split(cfg: SplitConfig) -> list[Path]:
         runs.append(run)
     print(json.dumps({"checkpoint": str(file), "members": [str(r) for r in runs], "kept": kept}))
     return runs
+
+
+@dataclass
+class PairConfig:
+    """One checkpoint's thrower and another's catcher as one run (module doc)."""
+
+    thrower: Path = Path("checkpoints/mappo_cpu_geometric")
+    """The checkpoint (or run directory) whose thrower the pair acts with; its config.json (its
+    env) is the pair's."""
+    catcher: Path = Path("checkpoints/mappo_cpu_geometric")
+    """The checkpoint whose catcher the pair acts with: the same algorithm and observation layout."""
+    out: Path = Path("runs/paired")
+    """Output run directory: checkpoint.pt and config.json."""
+
+
+def pair(cfg: PairConfig) -> Path:
+    """Write the pair; return its run directory. A merge's agent comes as its merged network."""
+    from dydex.checkpoints import load, require_keys
+    from dydex.envs.layout import layout_for
+    from dydex.eval.evaluate import checkpoint_file, network_sizes, run_config, run_env_config
+
+    files = {a: checkpoint_file(Path(getattr(cfg, a))) for a in ("thrower", "catcher")}
+    configs = {a: run_config(f) for a, f in files.items()}
+    for what, theirs, ours in (
+        ("algorithm", configs["catcher"]["algo"]["algo"], configs["thrower"]["algo"]["algo"]),
+        (
+            "observations",
+            layout_for(run_env_config(files["catcher"])).spans(),
+            layout_for(run_env_config(files["thrower"])).spans(),
+        ),
+    ):
+        if theirs != ours:
+            raise ValueError(
+                f"PairConfig.catcher: {files['catcher']} has {what} {theirs}, the thrower's {ours}"
+            )
+    agents = {}
+    for a, f in files.items():
+        blob = load(f)
+        require_keys(blob, ("agents",), f)
+        agents[a] = blob["agents"][a]
+    sizes = {a: network_sizes(f) for a, f in files.items()}
+    widths = {a: list(sizes[a]["agent_hidden"].get(a, sizes[a]["hidden"])) for a in files}
+    config = copy.deepcopy({k: v for k, v in configs["thrower"].items() if k != "merge"})
+    config["algo"]["hidden"] = widths["catcher"]
+    config["algo"]["agent_hidden"] = (
+        {"thrower": widths["thrower"]} if widths["thrower"] != widths["catcher"] else {}
+    )
+    config["profile"] = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_save({"agents": agents}, out / "checkpoint.pt")
+    write_json(out / "config.json", config)
+    print(json.dumps({"out": str(out), "thrower": str(files["thrower"]), "catcher": str(files["catcher"])}))
+    return out
