@@ -58,6 +58,7 @@ __all__ = [
     "merge",
     "merge_agent",
     "merge_human",
+    "pair",
     "shared",
     "split",
 ]
