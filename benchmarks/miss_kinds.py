@@ -47,7 +47,7 @@ def main() -> None:
     if args.near <= 0:
         ap.error(f"--near must be > 0 m, got {args.near}")
 
-    from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env, rollout
+    from dydex.eval.evaluate import EvalConfig, policy_rollout
 
     cfg = EvalConfig(
         checkpoint=args.checkpoint,
@@ -57,9 +57,7 @@ def main() -> None:
         seed=args.seed,
         human_policy=None,
     )
-    env, per_env = make_eval_env(cfg)
-    pair = PolicyPair(checkpoint_file(args.checkpoint), env)
-    result = rollout(env, pair, per_env, cfg.seed, keep_paths=True)
+    _, result = policy_rollout(cfg, keep_paths=True)
     table: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for o in result.outcomes:
         table[o.object]["success" if o.success else kind(o, args.near)] += 1

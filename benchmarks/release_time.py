@@ -44,7 +44,7 @@ def summarise(episodes: list[tuple[int | None, bool]], dt: float, bins: list[flo
 
 
 def run(args) -> dict:
-    from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env, rollout
+    from dydex.eval.evaluate import EvalConfig, policy_rollout
 
     cfg = EvalConfig(
         checkpoint=args.checkpoint,
@@ -54,13 +54,11 @@ def run(args) -> dict:
         seed=args.seed,
         human_policy=None,
     )
-    env, per_env = make_eval_env(cfg)
-    result = rollout(env, PolicyPair(checkpoint_file(cfg.checkpoint), env), per_env, cfg.seed)
-    env.close()
+    _, result = policy_rollout(cfg)
     episodes: dict[str, list[tuple[int | None, bool]]] = {}
     for o in result.outcomes:
         episodes.setdefault(o.object, []).append((o.release, o.success))
-    return {name: summarise(eps, env.step_dt, args.bins) for name, eps in episodes.items()}
+    return {name: summarise(eps, result.step_dt, args.bins) for name, eps in episodes.items()}
 
 
 def main() -> None:

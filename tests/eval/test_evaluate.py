@@ -198,15 +198,17 @@ def test_evaluation_never_uses_the_training_curriculum(tmp_path):
 
 
 def test_every_outcome_knows_its_release():
-    from dydex.eval.evaluate import PolicyPair, checkpoint_file, make_eval_env, rollout
+    from dydex.eval.evaluate import make_eval_env, policy_rollout
 
     cfg = _small(Path("unused"))
-    env, per_env = make_eval_env(cfg)
-    outcomes = rollout(env, PolicyPair(checkpoint_file(CHECKPOINT), env), per_env, cfg.seed).outcomes
+    names, result = policy_rollout(cfg)
+    outcomes = result.outcomes
+    assert names == ["cube", "sphere"] and len(outcomes) == 4
+    env, _ = make_eval_env(cfg)
+    assert result.step_dt == env.step_dt > 0
     env.close()
-    assert len(outcomes) == 4
     for o in outcomes:
         # The committed pair throws the cube and the sphere: released inside the episode.
         assert o.release is not None and 0 < o.release < o.length
     # The scripted thrower's back-swing and swing take 0.82 s: the learned one lets go about then.
-    assert all(0.5 < o.release * env.step_dt < 1.5 for o in outcomes)
+    assert all(0.5 < o.release * result.step_dt < 1.5 for o in outcomes)

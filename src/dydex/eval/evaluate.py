@@ -148,6 +148,8 @@ class Rollouts:
     outcomes: list[Outcome]
     frames: dict[int, list[np.ndarray]]
     """Two-view frames of the first episode of each filmed env."""
+    step_dt: float = 0.0
+    """Seconds per control step: the unit of the outcomes' `steps` and `release`."""
 
 
 def rollout(
@@ -238,7 +240,7 @@ def rollout(
         bar.close()
         if camera is not None:
             camera.close()
-    return Rollouts(outcomes, frames)
+    return Rollouts(outcomes, frames, env.step_dt)
 
 
 @dataclass
@@ -335,6 +337,17 @@ def make_eval_env(cfg: EvalConfig) -> tuple[HandoverEnv, np.ndarray]:
         **overrides,
     )
     return HandoverEnv(env_cfg, seed=cfg.seed), per_env
+
+
+def policy_rollout(cfg: EvalConfig, **kw) -> tuple[list[str], Rollouts]:
+    """`cfg`'s episodes of its checkpoint's policy pair, without writing anything: the env's object
+    names and the `Rollouts` (`kw` goes to `rollout`)."""
+    env, per_env = make_eval_env(cfg)
+    try:
+        pair = PolicyPair(checkpoint_file(cfg.checkpoint), env)
+        return [o.name for o in env.objects], rollout(env, pair, per_env, cfg.seed, **kw)
+    finally:
+        env.close()
 
 
 def run_env_config(checkpoint: Path, randomization: bool = True, **changes) -> EnvConfig:

@@ -272,18 +272,12 @@ def sweep(cfg: SweepConfig) -> Path:
 def _policy_rollout(checkpoint: Path, objects: str, episodes: int, seed: int, **kw):
     """`episodes` deterministic episodes per object of a checkpoint's policy pair (one env each);
     the env's object names and the `Rollouts` (`kw` goes to `rollout`)."""
-    from dydex.eval.evaluate import EvalConfig, PolicyPair, checkpoint_file, make_eval_env, rollout
+    from dydex.eval.evaluate import EvalConfig, policy_rollout
 
     cfg = EvalConfig(
         checkpoint=checkpoint, objects=objects, episodes=episodes, envs_per_object=episodes, seed=seed
     )
-    env, per_env = make_eval_env(cfg)
-    try:
-        return [o.name for o in env.objects], rollout(
-            env, PolicyPair(checkpoint_file(checkpoint), env), per_env, seed, **kw
-        )
-    finally:
-        env.close()
+    return policy_rollout(cfg, **kw)
 
 
 def trajectories(cfg: TrajectoriesConfig) -> Path:
