@@ -205,7 +205,9 @@ def _run(argv: list[str]) -> None:
     for cls, fn in COMMANDS.values():
         if type(cfg) is cls:
             result = fn(cfg)
-            if result is not None:
+            if isinstance(result, list | tuple):
+                print("\n".join(map(str, result)))  # one path per line (`dydex split`)
+            elif result is not None:
                 print(result)
             return
 

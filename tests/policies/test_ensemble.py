@@ -175,12 +175,15 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
     env.close()
 
 
-def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path):
+def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
     # The committed pair is a merge of three catchers with one thrower kept.
     runs = split(SplitConfig(checkpoint=GEOMETRIC, out=tmp_path / "split"))
     committed = run_config(GEOMETRIC)
     widths = committed["merge"]["member_hidden"]
     assert runs == [tmp_path / "split" / f"member{k}" for k in (1, 2, 3)]
+    capsys.readouterr()
+    cli.main(["split", "--checkpoint", str(GEOMETRIC), "--out", str(tmp_path / "split")])
+    assert capsys.readouterr().out.splitlines()[1:] == list(map(str, runs))  # after its JSON line
     thrower = torch.load(GEOMETRIC / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
     for run in runs:
         config = run_config(run)
