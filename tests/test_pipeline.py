@@ -50,6 +50,7 @@ def _cfg(out) -> PipelineConfig:
         rgb=DistillConfig(
             objects="cube", num_envs=2, rounds=1, steps_per_round=6, epochs=1, minibatch_size=8
         ),
+        rgb_chain_objects="cube",
     )
 
 
@@ -138,8 +139,9 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
         pass_ckpt = torch.load(p / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
         assert actor and all(torch.equal(ens_ckpt[k], pass_ckpt[k]) for k in actor)
     # The RGB student of the catcher stage's pair, a pass from it distilled from the privileged
-    # catcher in rgb mode at the polishing rates, on its thrower, and their merge.
-    student, rgb_pass = tmp_path / "rgb_student1", tmp_path / "rgb_polish1"
+    # catcher in rgb mode at the polishing rates, on its thrower, a pass from that one on
+    # `rgb_chain_objects`, and their merge.
+    student, rgb_pass, chained = tmp_path / "rgb_student1", tmp_path / "rgb_polish1", tmp_path / "rgb_chain1"
     assert json.loads((student / "config.json").read_text())["distill"]["teacher"] == str(
         tmp_path / "catcher"
     )
@@ -151,14 +153,19 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
         "rgb",
     )
     assert run["distill"]["student_only"] == ["thrower"] and run["env"]["feature_source"] == "rgb"
+    run = json.loads((chained / "config.json").read_text())["distill"]
+    assert run["init_from"] == str(rgb_pass / "checkpoint.pt")
+    assert (run["seed"], run["lr"], run["objects"], run["feature_source"]) == (4, 1e-4, "cube", "rgb")
     final = json.loads((tmp_path / "rgb" / "config.json").read_text())["merge"]
-    assert final["members"] == [str(p / "checkpoint.pt") for p in (student, rgb_pass)]
+    assert final["members"] == [str(p / "checkpoint.pt") for p in (student, rgb_pass, chained)]
     assert final["kept"] == ["thrower"]
-    assert rgb_runs(dataclasses.replace(cfg, rgb_polish_seeds=()), 2) == (
+    assert rgb_runs(dataclasses.replace(cfg, rgb_polish_seeds=(), rgb_chain_seeds=()), 2) == (
         [tmp_path / "rgb_student1", tmp_path / "rgb_student2"],
         tmp_path / "rgb",
         [],
+        [],
     )
+    assert rgb_runs(dataclasses.replace(cfg, rgb_polish_seeds=()), 1) == ([student], student, [], [chained])
     assert rgb_runs(cfg, 2)[1] == tmp_path / "rgb_students"
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
     # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
@@ -192,6 +199,10 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, catcher_polish_seeds=(-1,))
     with pytest.raises(ValueError, match=r"PipelineConfig.rgb_polish_seeds must be seeds >= 0, got \(-2,\)"):
         PipelineConfig(out=tmp_path, rgb_polish_seeds=(-2,))
+    with pytest.raises(ValueError, match=r"PipelineConfig.rgb_chain_seeds must be seeds >= 0, got \(-1,\)"):
+        PipelineConfig(out=tmp_path, rgb_chain_seeds=(-1,))
+    with pytest.raises(ValueError, match="PipelineConfig.rgb_chain_objects: unknown object name 'cubes'"):
+        PipelineConfig(out=tmp_path, rgb_chain_objects="cubes")
     with pytest.raises(ValueError, match=r"PipelineConfig.catcher_polish_lr .* got \(1e-05, 0.0001\)"):
         PipelineConfig(out=tmp_path, catcher_polish_lr=(1e-5, 1e-4))
 

@@ -31,7 +31,9 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 start already reads its inputs. `rgb_students` can make several students, from the
                 merge's members, and merge them. Then a pass from the student distilled from the
                 privileged catcher in rgb mode (`rgb_polish_seeds`, the catcher stage's polishing
-                settings; OUT/rgb_polish<k>), merged with it into OUT/rgb
+                settings; OUT/rgb_polish<k>) and a pass from that one on the training objects
+                (`rgb_chain_seeds`, `rgb_chain_objects`; OUT/rgb_chain<k>), merged with it into
+                OUT/rgb
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
@@ -215,7 +217,7 @@ def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
     from dydex.rl.distill import distill
 
     students = rgb_teachers(cfg)
-    runs, base, polish = rgb_runs(cfg, len(students))
+    runs, base, polish, chain = rgb_runs(cfg, len(students))
     for run, (teacher, others) in zip(runs, students, strict=True):
         distill(
             dataclasses.replace(cfg.rgb, teacher=teacher, teacher_ensemble=others, out=run, seed=cfg.seed)
@@ -223,32 +225,42 @@ def stage_rgb(cfg: PipelineConfig, out: Path) -> None:
     if len(runs) > 1:
         merge(MergeConfig(checkpoints=tuple(runs), out=base))
     lr, lr_final = cfg.catcher_polish_lr
-    for run, seed in zip(polish, cfg.rgb_polish_seeds, strict=True):
+
+    def rgb_pass(run: Path, init: Path, seed: int, **changes) -> None:
         distill_experts(
             dataclasses.replace(
                 cfg.catcher,
                 feature_source="rgb",
                 student_only=("thrower",),
-                init_from=base / "checkpoint.pt",
+                init_from=init / "checkpoint.pt",
                 out=run,
                 seed=cfg.seed + seed,
                 lr=lr,
                 lr_final=lr_final,
+                **changes,
             )
         )
-    if polish:
-        merge(MergeConfig(checkpoints=(base, *polish), out=out))
+
+    for run, seed in zip(polish, cfg.rgb_polish_seeds, strict=True):
+        rgb_pass(run, base, seed)
+    init = polish[-1] if polish else base
+    for run, seed in zip(chain, cfg.rgb_chain_seeds, strict=True):
+        rgb_pass(run, init, seed, objects=cfg.rgb_chain_objects)
+        init = run
+    if polish or chain:
+        merge(MergeConfig(checkpoints=(base, *polish, *chain), out=out))
 
 
-def rgb_runs(cfg: PipelineConfig, students: int) -> tuple[list[Path], Path, list[Path]]:
+def rgb_runs(cfg: PipelineConfig, students: int) -> tuple[list[Path], Path, list[Path], list[Path]]:
     """The RGB stage's run directories: its students, the pair they make (their merge, or the one
-    student) and the passes from that pair, whose merge with it is OUT/rgb. Without passes the
-    students' pair is OUT/rgb itself."""
+    student), the passes from that pair and the chained passes after them, whose merge with it is
+    OUT/rgb. Without passes the students' pair is OUT/rgb itself."""
     polish = [cfg.out / f"rgb_polish{k}" for k in range(1, len(cfg.rgb_polish_seeds) + 1)]
-    if not polish:
-        return member_runs(cfg, "rgb", students), cfg.out / "rgb", []
+    chain = [cfg.out / f"rgb_chain{k}" for k in range(1, len(cfg.rgb_chain_seeds) + 1)]
+    if not polish and not chain:
+        return member_runs(cfg, "rgb", students), cfg.out / "rgb", [], []
     runs = [cfg.out / f"rgb_student{k}" for k in range(1, students + 1)]
-    return runs, cfg.out / "rgb_students" if students > 1 else runs[0], polish
+    return runs, cfg.out / "rgb_students" if students > 1 else runs[0], polish, chain
 
 
 def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:

@@ -129,6 +129,16 @@ class PipelineConfig:
     several OUT/rgb_students). Empty: OUT/rgb is the students' pair. Measured (docs/results.md,
     study 10): the student and the seed-2 pass merged 96.4 / 87.4 % on seed 0, the student alone
     95.0 / 86.1 %; with a second pass (seed 3) 95.6 / 86.3 % on seed 11, against 94.2 / 90.3 %."""
+    rgb_chain_seeds: tuple[int, ...] = (4,)
+    """Passes after those of `rgb_polish_seeds`, each from the pass before it (the first from the
+    last polishing pass, or from the students' pair without them), distilled from the privileged
+    catcher in rgb mode on `rgb_chain_objects` (the polishing passes' settings otherwise), one per
+    seed (added to `seed`), in OUT/rgb_chain<k>; they join OUT/rgb's merge. Measured
+    (docs/results.md, study 13): with a pass on the training objects, seed 4, from the seed-2 pass,
+    96.5 / 89.0 % over seeds 11-13 against 95.8 / 88.6 % without."""
+    rgb_chain_objects: str = "train"
+    """The object set of the `rgb_chain_seeds` passes: the training objects, where the RGB pair
+    falls short of its goal."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -142,9 +152,15 @@ class PipelineConfig:
             raise ValueError(
                 f"PipelineConfig.catcher_seeds must be one or more seeds >= 0, got {self.catcher_seeds}"
             )
-        for name in ("catcher_polish_seeds", "rgb_polish_seeds"):
+        for name in ("catcher_polish_seeds", "rgb_polish_seeds", "rgb_chain_seeds"):
             if min(getattr(self, name), default=0) < 0:
                 raise ValueError(f"PipelineConfig.{name} must be seeds >= 0, got {getattr(self, name)}")
+        from dydex.assets.objects import ObjectSpecError, resolve_objects
+
+        try:
+            resolve_objects(self.rgb_chain_objects)
+        except ObjectSpecError as exc:
+            raise ValueError(f"PipelineConfig.rgb_chain_objects: {exc}") from None
         lr, lr_final = self.catcher_polish_lr
         if not 0 < lr_final <= lr:
             raise ValueError(
