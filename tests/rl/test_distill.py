@@ -139,8 +139,16 @@ def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():
         np.testing.assert_allclose(seen, expect, rtol=1e-9)
 
 
+def _rgb_student(tmp_path):
+    """The committed RGB pair's first member, its DAgger student (`dydex split`): a student of an
+    earlier, narrower teacher, with the geometric pair's observations (its f rendered)."""
+    from dydex.policies.ensemble import SplitConfig, split
+
+    return split(SplitConfig(checkpoint=TEACHER.parent / "mappo_rgb", out=tmp_path / "rgb_split"))[0]
+
+
 def test_an_ensemble_of_teachers_labels_with_the_mean_of_their_actions(tmp_path):
-    other = TEACHER.parent / "mappo_rgb"  # the same observations (its f is rendered, here fed geometric)
+    other = _rgb_student(tmp_path)  # the same observations (its f is rendered, here fed geometric)
     cfg = _cfg(tmp_path, 1)
     d = Distiller(DistillConfig(**{**cfg.__dict__, "teacher_ensemble": (other,)}))
     privileged = d.env.privileged_observations()
@@ -173,7 +181,7 @@ def test_a_student_init_starts_the_student_with_its_own_widths_and_normalisers(t
     import json
     import shutil
 
-    rgb = TEACHER.parent / "mappo_rgb"  # a student of an earlier, narrower teacher
+    rgb = _rgb_student(tmp_path)  # a student of an earlier, narrower teacher
     start = tmp_path / "start"
     start.mkdir()
     shutil.copy(rgb / "checkpoint.pt", start / "checkpoint.pt")
