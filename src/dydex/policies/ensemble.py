@@ -353,22 +353,25 @@ def split(cfg: SplitConfig) -> list[Path]:
         for a, state in blob["agents"].items()
     }
     merged = [a for a in split_agents if a not in kept]
-    hidden = list(member_hidden[merged[0]]) if merged else list(config["algo"]["hidden"])
-    runs = []
-    for j in range(k):
-        member = copy.deepcopy({key: v for key, v in config.items() if key != "merge"})
-        member["algo"]["hidden"] = hidden
-        member["algo"]["agent_hidden"] = {a: list(w) for a, w in member_hidden.items() if list(w) != hidden}
-        member["profile"] = f"member {j + 1} of {k} of {file}"
-        run = Path(cfg.out) / f"member{j + 1}"
-        run.mkdir(parents=True, exist_ok=True)
+    hidden = member_hidden[merged[0]] if merged else config["algo"]["hidden"]
+    runs = [Path(cfg.out) / f"member{j + 1}" for j in range(k)]
+    for j, run in enumerate(runs):
         agents = {a: states[j] for a, states in split_agents.items()}
-        extra = {"algorithm": blob["algorithm"]} if "algorithm" in blob else {}
-        atomic_save({"agents": agents} | extra, run / "checkpoint.pt")
-        write_json(run / "config.json", member)
-        runs.append(run)
+        _write_run(run, agents, config, member_hidden, hidden, f"member {j + 1} of {k} of {file}")
     print(json.dumps({"checkpoint": str(file), "members": [str(r) for r in runs], "kept": kept}))
     return runs
+
+
+def _write_run(out: Path, agents: dict, config: dict, widths: dict, hidden, profile: str) -> None:
+    """One run directory of `agents` (`split`'s members, `pair`): `config` without its merge, its
+    networks `hidden` wide and the agents of other `widths` in `agent_hidden`."""
+    config = copy.deepcopy({k: v for k, v in config.items() if k != "merge"})
+    config["algo"]["hidden"] = list(hidden)
+    config["algo"]["agent_hidden"] = {a: list(w) for a, w in widths.items() if list(w) != list(hidden)}
+    config["profile"] = profile
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_save({"agents": agents, "algorithm": config["algo"]["algo"]}, out / "checkpoint.pt")
+    write_json(out / "config.json", config)
 
 
 @dataclass
@@ -410,16 +413,9 @@ def pair(cfg: PairConfig) -> Path:
         require_keys(blob, ("agents",), f)
         agents[a] = blob["agents"][a]
     sizes = {a: network_sizes(f) for a, f in files.items()}
-    widths = {a: list(sizes[a]["agent_hidden"].get(a, sizes[a]["hidden"])) for a in files}
-    config = copy.deepcopy({k: v for k, v in configs["thrower"].items() if k != "merge"})
-    config["algo"]["hidden"] = widths["catcher"]
-    config["algo"]["agent_hidden"] = (
-        {"thrower": widths["thrower"]} if widths["thrower"] != widths["catcher"] else {}
-    )
-    config["profile"] = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
+    widths = {a: sizes[a]["agent_hidden"].get(a, sizes[a]["hidden"]) for a in files}
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_save({"agents": agents}, out / "checkpoint.pt")
-    write_json(out / "config.json", config)
+    profile = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
+    _write_run(out, agents, configs["thrower"], widths, widths["catcher"], profile)
     print(json.dumps({"out": str(out), "thrower": str(files["thrower"]), "catcher": str(files["catcher"])}))
     return out
