@@ -5,7 +5,8 @@ no failure and still not succeed (the catcher's hand not alone on the object at 
 This script runs `dydex eval`'s rollout (its env, seeds and episode budgets) and sorts each
 unsuccessful episode by its failures (or "none"), whether the catcher ever touched the object
 ("hit" / "no hit"), and where the object ended: within `--near` m of p_target ("at the target"),
-within 0.1 m of where it started ("where it started") or elsewhere.
+within 0.1 m of where it started ("where it started") or elsewhere, and whether it was falling
+at the last step (moving down faster than `FALLING`: a drop the failure caught before the floor).
 
     python benchmarks/miss_kinds.py --checkpoint checkpoints/mappo_cpu_geometric --objects sugar_box \
         --episodes 48 --seed 0
@@ -20,10 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+FALLING = 0.5
+"""Downward speed (m/s) over the last step above which the object counts as falling."""
 
-def kind(outcome, near: float) -> str:
-    """One unsuccessful episode's kind: failures, hit, where the object ended."""
+
+def kind(outcome, near: float, step_dt: float) -> str:
+    """One unsuccessful episode's kind: failures, hit, where the object ended, falling or not."""
     end, start = outcome.path[-1], outcome.path[0]
+    falling = (outcome.path[-2][2] - end[2]) / step_dt > FALLING
     if np.linalg.norm(end - outcome.target) < near:
         where = "at the target"
     elif np.linalg.norm(end - start) < 0.1:
@@ -31,7 +36,8 @@ def kind(outcome, near: float) -> str:
     else:
         where = "elsewhere"
     failures = ",".join(outcome.failures) or "none"
-    return f"{failures} / {'hit' if outcome.hit else 'no hit'} / {where}"
+    hit = "hit" if outcome.hit else "no hit"
+    return f"{failures} / {hit} / {where} / {'falling' if falling else 'not falling'}"
 
 
 def main() -> None:
@@ -60,7 +66,7 @@ def main() -> None:
     _, result = policy_rollout(cfg, keep_paths=True)
     table: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for o in result.outcomes:
-        table[o.object]["success" if o.success else kind(o, args.near)] += 1
+        table[o.object]["success" if o.success else kind(o, args.near, result.step_dt)] += 1
     out = {name: dict(counts.most_common()) for name, counts in table.items()}
     for name, counts in out.items():
         print(f"{name}: {sum(counts.values())} episodes")
