@@ -222,6 +222,36 @@ def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
         np.testing.assert_allclose(a["catcher"], second.act(env, obs)[0]["catcher"], atol=1e-6)
         obs, *_ = env.step(a)
     env.close()
+    # A merge's catcher beside one thrower: the pair keeps the merge's record and stores its blocks,
+    # so that `merge --flatten` weighs its three members as three and `split` splits it.
+    cli.main(["pair", "--thrower", str(runs[0]), "--catcher", str(GEOMETRIC), "--out", str(tmp_path / "am")])
+    record = run_config(tmp_path / "am")["merge"]
+    assert record["kept"] == ["thrower"] and len(record["members"]) == 3
+    assert record["member_hidden"] == {"thrower": widths["thrower"], "catcher": widths["catcher"]}
+    raw = torch.load(tmp_path / "am" / "checkpoint.pt", weights_only=False)["agents"]["catcher"]
+    assert raw["actor.net.2.weight_blocks"].shape == (3, widths["catcher"][1], widths["catcher"][0])
+    cli.main(
+        [
+            "merge",
+            "--flatten",
+            "--checkpoints",
+            str(GEOMETRIC),
+            str(tmp_path / "am"),
+            "--out",
+            str(tmp_path / "six"),
+        ]
+    )
+    assert len(run_config(tmp_path / "six")["merge"]["members"]) == 6
+    assert len(split(SplitConfig(checkpoint=tmp_path / "am", out=tmp_path / "am_split"))) == 3
+    env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=2)
+    obs = env.reset(seed=2)
+    six = PolicyPair(tmp_path / "six", env)
+    for _ in range(5):
+        m = merged.act(env, obs)[0]
+        # The same three members twice: their mean is the committed merge's catcher.
+        np.testing.assert_allclose(six.act(env, obs)[0]["catcher"], m["catcher"], atol=1e-5)
+        obs, *_ = env.step(m)
+    env.close()
     other = run_config(runs[0])
     other["env"]["catcher_history"] = 2
     (runs[0] / "config.json").write_text(json.dumps(other))

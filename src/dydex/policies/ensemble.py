@@ -31,7 +31,8 @@ one member further (`distill --init-from`, `experts distill --init-from`) and me
 
 Member k holds the kept agents as they are and member k of the others (`flatten_agent`); the
 members' mean action is the merged checkpoint's. `dydex pair` puts one checkpoint's thrower beside
-another's catcher (one observation layout), to train one agent on the other's behaviour:
+another's catcher (one observation layout), to train one agent on the other's behaviour; a merge's
+agent beside one network keeps the merge's record, so that `--flatten` and `split` read the pair:
 
     dydex pair --thrower runs/thrower_pass --catcher runs/split/member1 --out runs/paired
 """
@@ -362,13 +363,18 @@ def split(cfg: SplitConfig) -> list[Path]:
     return runs
 
 
-def _write_run(out: Path, agents: dict, config: dict, widths: dict, hidden, profile: str) -> None:
-    """One run directory of `agents` (`split`'s members, `pair`): `config` without its merge, its
-    networks `hidden` wide and the agents of other `widths` in `agent_hidden`."""
+def _write_run(
+    out: Path, agents: dict, config: dict, widths: dict, hidden, profile: str, merged: dict | None = None
+) -> None:
+    """One run directory of `agents` (`split`'s members, `pair`): `config` with `merged` as its
+    merge record (None: none), its networks `hidden` wide and the agents of other `widths` in
+    `agent_hidden`."""
     config = copy.deepcopy({k: v for k, v in config.items() if k != "merge"})
     config["algo"]["hidden"] = list(hidden)
     config["algo"]["agent_hidden"] = {a: list(w) for a, w in widths.items() if list(w) != list(hidden)}
     config["profile"] = profile
+    if merged is not None:
+        config["merge"] = merged
     out.mkdir(parents=True, exist_ok=True)
     atomic_save({"agents": agents, "algorithm": config["algo"]["algo"]}, out / "checkpoint.pt")
     write_json(out / "config.json", config)
@@ -388,7 +394,10 @@ class PairConfig:
 
 
 def pair(cfg: PairConfig) -> Path:
-    """Write the pair; return its run directory. A merge's agent comes as its merged network."""
+    """Write the pair; return its run directory. A merge's agent comes as its merged network, its
+    inner layers stored as their blocks; where one agent is a merge's (of K members) and the other
+    one network, the pair keeps that merge's record with the other agent kept, so that `dydex
+    merge --flatten` weighs its K members as any other's and `dydex split` splits it."""
     from dydex.checkpoints import load, require_keys
     from dydex.envs.layout import layout_for
     from dydex.eval.evaluate import checkpoint_file, network_sizes, run_config, run_env_config
@@ -411,11 +420,27 @@ def pair(cfg: PairConfig) -> Path:
     for a, f in files.items():
         blob = load(f)
         require_keys(blob, ("agents",), f)
-        agents[a] = blob["agents"][a]
+        k = member_count(configs[a], a)
+        agents[a] = (
+            blob["agents"][a]
+            if k == 1
+            else pack_blocks(blob["agents"][a], _inner_layers(blob["agents"][a]), k)
+        )
     sizes = {a: network_sizes(f) for a, f in files.items()}
     widths = {a: sizes[a]["agent_hidden"].get(a, sizes[a]["hidden"]) for a in files}
+    merges = [a for a in files if member_count(configs[a], a) > 1]
+    record = None
+    if len(merges) == 1:
+        (a,) = merges
+        own = configs[a]["merge"]
+        member_hidden = {b: list(own["member_hidden"][a]) if b == a else list(widths[b]) for b in files}
+        record = {
+            "members": list(own["members"]),
+            "member_hidden": member_hidden,
+            "kept": [b for b in files if b != a],
+        }
     out = Path(cfg.out)
     profile = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
-    _write_run(out, agents, configs["thrower"], widths, widths["catcher"], profile)
+    _write_run(out, agents, configs["thrower"], widths, widths["catcher"], profile, record)
     print(json.dumps({"out": str(out), "thrower": str(files["thrower"]), "catcher": str(files["catcher"])}))
     return out
