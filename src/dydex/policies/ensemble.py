@@ -416,19 +416,16 @@ def pair(cfg: PairConfig) -> Path:
             raise ValueError(
                 f"PairConfig.catcher: {files['catcher']} has {what} {theirs}, the thrower's {ours}"
             )
+    counts = {a: member_count(configs[a], a) for a in files}
     agents = {}
     for a, f in files.items():
         blob = load(f)
         require_keys(blob, ("agents",), f)
-        k = member_count(configs[a], a)
-        agents[a] = (
-            blob["agents"][a]
-            if k == 1
-            else pack_blocks(blob["agents"][a], _inner_layers(blob["agents"][a]), k)
-        )
+        state, k = blob["agents"][a], counts[a]
+        agents[a] = state if k == 1 else pack_blocks(state, _inner_layers(state), k)
     sizes = {a: network_sizes(f) for a, f in files.items()}
     widths = {a: sizes[a]["agent_hidden"].get(a, sizes[a]["hidden"]) for a in files}
-    merges = [a for a in files if member_count(configs[a], a) > 1]
+    merges = [a for a, k in counts.items() if k > 1]
     record = None
     if len(merges) == 1:
         (a,) = merges
