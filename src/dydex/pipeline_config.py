@@ -84,7 +84,8 @@ class PipelineConfig:
     OUT/catcher_polish<k>; OUT/catcher is the merge of that pair and these (the mean action of all
     of them). Empty: OUT/catcher is the passes' pair. Measured (docs/results.md, study 8; seeds
     11-13, 1,296 episodes per split): the three passes' merge 96.8 / 84.6 %, with the two polishing
-    passes 97.5 / 88.0 %."""
+    passes 97.5 / 88.0 %. The stages from nothing (study 16, seed 0, 200 per object): 96.7 / 90.0 %,
+    the sugar box 72.5 %."""
     catcher_polish_lr: tuple[float, float] = (1e-4, 1e-5)
     """The polishing passes' learning rate at the start and the end of each round (the catcher
     stage's are 1e-3 and 1e-4)."""
