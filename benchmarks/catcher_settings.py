@@ -73,16 +73,14 @@ def rollout(args: argparse.Namespace, changes: dict) -> dict:
     catcher = ScriptedCatcher(env, ScriptedCatcherConfig(**changes))  # its own checks name a bad value
     last_contacts: dict[int, list[tuple[str, str]]] = {}
     if args.contacts:
-        reset = env._reset_idx
 
         def keep_contacts(env_ids: np.ndarray) -> None:
             for e in env_ids:
                 group, local = env.groups.locate(int(e))
                 data = group.sim.get_data(local)
                 last_contacts[int(e)] = [(c.geom1, c.geom2) for c in contact_list(group.scene.model, data)]
-            reset(env_ids)
 
-        env._reset_idx = keep_contacts
+        env.before_reset = keep_contacts
     obs = env.reset(seed=args.seed)
     per_env = -(-args.episodes // args.num_envs)
     finished = np.zeros(env.num_envs, dtype=int)

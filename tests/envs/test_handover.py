@@ -133,6 +133,29 @@ def test_failure_terminates_and_auto_resets():
     assert np.all(env.object_pos[:, 2] > 1.0)
 
 
+def test_before_reset_sees_the_terminal_state_and_changes_nothing():
+    seen = []
+    runs = []
+    for hook in (False, True):
+        env = make(num_envs=3, randomization=NO_DR)
+        env.reset(seed=0)
+        if hook:
+            env.before_reset = lambda ids, env=env: seen.append((ids.copy(), env.object_pos[ids, 2].copy()))
+        _set_object(env, [0.45, 0.0, 0.05])
+        obs, _, _, _, info = env.step(env.hold_action())
+        assert info["failures"]["object_fell"] == 3
+        runs.append((obs, env.object_pos.copy()))
+    # Called once with the finished envs, while the object still lies where the episode ended.
+    assert len(seen) == 1
+    np.testing.assert_array_equal(seen[0][0], [0, 1, 2])
+    assert np.all(seen[0][1] < 0.1)
+    # The reset after it is the one without the hook, bit for bit.
+    for a in runs[0][0]:
+        np.testing.assert_array_equal(runs[0][0][a], runs[1][0][a])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert np.all(runs[1][1][:, 2] > 1.0)
+
+
 def test_time_out_truncates_with_terminal_observation():
     env = make(num_envs=1, randomization=NO_DR, episode_length_s=0.1)
     env.reset(seed=0)

@@ -14,11 +14,13 @@ implements the hooks, each over all envs at once (arrays `(num_envs, ...)`, per-
     _cache(on)                      optional: memoise reads while the state is fixed
 
 `step` order (the generator is drawn in this order, so a seed fixes a rollout bit for bit):
-actions -> physics -> dones and rewards -> observations -> resets of the finished envs ->
-their fresh observations.
+actions -> physics -> dones and rewards -> observations -> `before_reset(ids)` if set -> resets
+of the finished envs -> their fresh observations.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -53,6 +55,10 @@ class BatchedMARLEnv:
         self.episode_length = np.zeros(self.num_envs, dtype=np.int64)
         """Control steps since each env's episode started. Shape: (num_envs,) int."""
         self._obs: dict[str, np.ndarray] | None = None
+        self.before_reset: Callable[[np.ndarray], None] | None = None
+        """Called by `step` with the ids of the envs that finished, before they are reset: their
+        terminal physics state can still be read (e.g. the contacts that ended an episode). It must
+        not change the state or draw from `rng`. None: nothing is called."""
 
     # ------------------------------------------------------------------ hooks
 
@@ -137,6 +143,8 @@ class BatchedMARLEnv:
             info["final_state"] = self.state_from(obs)
             ids = np.flatnonzero(done)
             self._cache(False)
+            if self.before_reset is not None:
+                self.before_reset(ids)
             self._reset_idx(ids)
             fresh = self._get_observations()
             for a in self.possible_agents:
