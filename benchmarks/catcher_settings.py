@@ -4,8 +4,9 @@
 (the checkpoint's env and arm filter, randomisation on) with the privileged catcher's
 `ScriptedCatcherConfig` changed by `--set name=value` (one variant per `--set`; "base" is the
 defaults), and counts success and the failures that end the episodes. With `--contacts` it also
-lists, for each episode ended by `unintended_contact`, the contacts at its last step (geom pairs),
-the question being which body the arm touched. The numbers in docs/results.md (study 17) come from:
+counts, over the episodes ended by `unintended_contact`, the contacts at their last step that do
+not involve the object (geom pairs): which body the arm touched. The numbers in docs/results.md
+(study 17) come from:
 
     python benchmarks/catcher_settings.py --objects train --episodes 432 --num-envs 36 --seed 14 \
         --set base brake_time=0.2 brake_time=0.1 brake_travel=0.2 brake_travel=0.4 \
