@@ -2,7 +2,7 @@
 
 `dydex experts mix` runs the experts with their defaults; this script rolls the same mixed pair out
 (the checkpoint's env and arm filter, randomisation on) with the privileged catcher's
-`ScriptedCatcherConfig` changed by `--set name=value` (one variant per `--set`; "base" is the
+`ScriptedCatcherConfig` changed by `--set name=value ...` (one variant per value; "base" is the
 defaults), and counts success and the failures that end the episodes. With `--contacts` it also
 counts, over the episodes ended by `unintended_contact`, the contacts at their last step that do
 not involve the object (geom pairs): which body the arm touched. The numbers in docs/results.md
