@@ -51,65 +51,46 @@ def parse_setting(text: str) -> tuple[str, dict]:
 
 
 def rollout(args: argparse.Namespace, changes: dict) -> dict:
-    """Success, failure counts and (with `--contacts`) the contacts that ended episodes."""
-    from dydex.envs.handover import HandoverEnv
-    from dydex.envs.privileged import PrivilegedState
-    from dydex.eval.evaluate import PolicyPair
-    from dydex.experts.catcher import ScriptedCatcher, ScriptedCatcherConfig
-    from dydex.experts.mix import MixConfig
-    from dydex.experts.pair import ThrowerExpert
+    """`dydex experts mix`'s rollout with the privileged catcher's settings changed; with
+    `--contacts`, the arm's contacts that ended `unintended_contact` episodes, counted."""
+    from dydex.experts.catcher import ScriptedCatcherConfig
+    from dydex.experts.mix import MixConfig, run_mix
     from dydex.sim.contacts import contact_list
 
-    mix = MixConfig(
+    cfg = MixConfig(
         checkpoint=args.checkpoint,
+        thrower=args.thrower,
+        catcher="expert",
         objects=args.objects,
         seed=args.seed,
         num_envs=args.num_envs,
         episodes=args.episodes,
         action_filter=tuple(args.action_filter),
     )
-    env = HandoverEnv(mix.env_config(), seed=args.seed)
-    students = PolicyPair(args.checkpoint, env) if args.thrower == "student" else None
-    thrower = ThrowerExpert(env, None, seed=args.seed) if args.thrower == "expert" else None
-    catcher = ScriptedCatcher(env, ScriptedCatcherConfig(**changes))  # its own checks name a bad value
-    last_contacts: dict[int, list[tuple[str, str]]] = {}
-    if args.contacts:
-
-        def keep_contacts(env_ids: np.ndarray) -> None:
-            for e in env_ids:
-                group, local = env.groups.locate(int(e))
-                data = group.sim.get_data(local)
-                last_contacts[int(e)] = [(c.geom1, c.geom2) for c in contact_list(group.scene.model, data)]
-
-        env.before_reset = keep_contacts
-    obs = env.reset(seed=args.seed)
     per_env = -(-args.episodes // args.num_envs)
-    finished = np.zeros(env.num_envs, dtype=int)
-    episodes = success = 0
-    failures: collections.Counter = collections.Counter()
-    contacts: collections.Counter = collections.Counter()
-    while (finished < per_env).any():
-        state = PrivilegedState.from_env(env)
-        if students is not None:
-            actions, _ = students.act(env, obs)
-        else:
-            actions = {"thrower": thrower.act(state)}
-        actions["catcher"] = catcher.act(state)
-        last_contacts.clear()
-        obs, _, _, _, info = env.step(actions)
-        counted = info["done"] & (finished < per_env)
-        episodes += int(counted.sum())
-        success += int((info["success"] & counted).sum())
-        for k, m in info["failure_masks"].items():
-            failures[k] += int((m & counted).sum())
-        for e in np.flatnonzero(info["failure_masks"]["unintended_contact"] & counted):
-            for pair in last_contacts.get(int(e), []):
-                if "object" not in pair[0] and "object" not in pair[1]:
-                    contacts[" / ".join(sorted(pair))] += 1
-        finished += info["done"]
-    env.close()
-    kept = {k: v for k, v in failures.items() if v}
-    out = {"episodes": episodes, "success": success / episodes, "failures": kept}
+    ended = collections.Counter()
+    contacts = collections.Counter()
+
+    def count_contacts(env, ids: np.ndarray) -> None:
+        unintended = env.failure_masks()["unintended_contact"]
+        for e in ids:
+            ended[int(e)] += 1
+            if ended[int(e)] > per_env or not unintended[e]:  # run_mix counts the first per_env
+                continue
+            group, local = env.groups.locate(int(e))
+            for c in contact_list(group.scene.model, group.sim.get_data(local)):
+                if "object" not in c.geom1 and "object" not in c.geom2:
+                    contacts[" / ".join(sorted((c.geom1, c.geom2)))] += 1
+
+    # ScriptedCatcherConfig's own checks name a bad value.
+    r = run_mix(
+        cfg, catcher=ScriptedCatcherConfig(**changes), before_reset=count_contacts if args.contacts else None
+    )
+    out = {
+        "episodes": r["episodes"],
+        "success": r["success"],
+        "failures": {k: v for k, v in r["failures"].items() if v},
+    }
     if args.contacts:
         out["unintended_contacts"] = dict(contacts.most_common())
     return out

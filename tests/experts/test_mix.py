@@ -7,6 +7,7 @@ import pytest
 
 from dydex.envs import EnvConfig, HandoverEnv
 from dydex.envs.config import RandomizationConfig
+from dydex.experts.catcher import ScriptedCatcherConfig
 from dydex.experts.mix import MixConfig, run_mix
 
 GEOMETRIC = "checkpoints/mappo_cpu_geometric"
@@ -25,6 +26,26 @@ def test_students_given_every_expert_action_are_the_expert_pair(tmp_path):
     )
     written = json.loads((tmp_path / "mix.json").read_text())
     assert written["success"] == handed["success"] and written["config"]["expert_actions"] == list(every_part)
+
+
+def test_the_catchers_settings_reach_it_and_before_reset_sees_each_finished_episode():
+    cfg = MixConfig(thrower="expert", catcher="expert", **SMALL)
+    ended = []
+    default = run_mix(cfg)
+    same = run_mix(
+        cfg,
+        catcher=ScriptedCatcherConfig(),
+        before_reset=lambda env, ids: ended.append((ids.copy(), env.episode_length[ids].copy())),
+    )
+    assert (same["success"], same["failures"]) == (default["success"], default["failures"])
+    assert default["success"] == 1.0
+    # Both episodes run to the 3 s time-out (180 steps) and the hook sees them before the reset.
+    assert len(ended) == 1
+    np.testing.assert_array_equal(ended[0][0], [0, 1])
+    np.testing.assert_array_equal(ended[0][1], [180, 180])
+    # A palm kept within 1 cm of its ready position drops one of the two objects.
+    held_back = run_mix(cfg, catcher=ScriptedCatcherConfig(max_reach=0.01))
+    assert held_back["success"] == 0.5 and held_back["failures"]["object_fell"] == 1
 
 
 def test_the_noise_goes_on_the_named_parts_only():

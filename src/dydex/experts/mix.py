@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.envs.layout import check_agents, layout_for
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import PolicyPair, run_env_config
+from dydex.experts.catcher import ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
 from dydex.serialize import to_jsonable
 
@@ -126,15 +128,27 @@ def _pair(checkpoint: Path, env: HandoverEnv, agents: tuple[str, ...]) -> Policy
     return PolicyPair(Path(checkpoint), env)
 
 
-def run_mix(cfg: MixConfig) -> dict:
-    """Roll the mixed pair out; returns (and writes) success, hit and failure counts."""
+def run_mix(
+    cfg: MixConfig,
+    catcher: ScriptedCatcherConfig | None = None,
+    before_reset: Callable[[HandoverEnv, np.ndarray], None] | None = None,
+) -> dict:
+    """Roll the mixed pair out; returns (and writes) success, hit and failure counts.
+
+    `catcher`: the privileged catcher's settings (None: its defaults). `before_reset(env, ids)`:
+    called with the envs that finished, before their reset (`BatchedMARLEnv.before_reset`), e.g.
+    to read the contacts that ended the episodes."""
     env = HandoverEnv(cfg.env_config(), seed=cfg.seed)
+    if before_reset is not None:
+        env.before_reset = lambda ids: before_reset(env, ids)
     students = PolicyPair(Path(cfg.checkpoint), env)
     throwers = None if cfg.thrower_checkpoint is None else _pair(cfg.thrower_checkpoint, env, ("thrower",))
     members = [_pair(c, env, AGENTS) for c in cfg.ensemble]
     # The experts act (and keep their episode state) only where one of their actions is used.
     use_experts = "expert" in (cfg.thrower, cfg.catcher) or bool(cfg.expert_actions)
-    experts = ExpertPair(env, seed=cfg.seed, invert_filter=cfg.invert_filter) if use_experts else None
+    experts = None
+    if use_experts:
+        experts = ExpertPair(env, seed=cfg.seed, catcher=catcher, invert_filter=cfg.invert_filter)
     obs = env.reset(seed=cfg.seed)
     per_env = -(-cfg.episodes // cfg.num_envs)
     finished = np.zeros(env.num_envs, dtype=int)
