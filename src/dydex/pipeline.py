@@ -166,10 +166,9 @@ def member_runs(cfg: PipelineConfig, stage: str, n: int) -> list[Path]:
 
 def mappo_config(cfg: PipelineConfig, out: Path):
     """The MAPPO stage's TrainConfig: the cpu profile warm-started from the prior's actors."""
-    from dydex.rl.config import cpu_profile
+    from dydex.rl.config import cpu_profile, warm_env
 
     base = cpu_profile()
-    prior_env = json.loads((cfg.out / "prior" / "config.json").read_text())["env"]
     algo = dataclasses.replace(
         base.algo,
         human_policy=cfg.out / "pi_star" / "policy.pt",
@@ -177,17 +176,9 @@ def mappo_config(cfg: PipelineConfig, out: Path):
         critic_warmup=cfg.mappo_critic_warmup,
         warm_start_std=cfg.mappo_init_std,
         lr=cfg.mappo_lr,
+        desired_kl=cfg.mappo_desired_kl,
     )
-    env = dataclasses.replace(
-        base.env,
-        num_envs=cfg.mappo_num_envs,
-        feature_source=prior_env["feature_source"],
-        action_filter=tuple(prior_env["action_filter"]),
-        thrower_history=int(prior_env.get("thrower_history", 1)),
-        catcher_history=int(prior_env.get("catcher_history", 1)),
-        averaged=tuple(prior_env.get("averaged", ())),
-        average_weight=float(prior_env.get("average_weight", 0.1)),
-    )
+    env = warm_env(dataclasses.replace(base.env, num_envs=cfg.mappo_num_envs), cfg.out / "prior")
     return dataclasses.replace(
         base,
         env=env,

@@ -96,6 +96,10 @@ class PipelineConfig:
     mappo_init_std: float = 0.01
     """The actors' sigma when MAPPO starts (`MAPPOConfig.warm_start_std`). Measured: at the prior's
     0.05 the exploration noise alone took the prior pair from 57 % to 0-5 % success (docs/results.md)."""
+    mappo_desired_kl: float = 0.01
+    """The actors' trust region in the MAPPO stage (`MAPPOConfig.desired_kl`; 0: a fixed rate).
+    Measured (docs/results.md, Ablations): at a fixed 1e-4 every variant lost the start's throws
+    at its first actor update."""
     mappo_lr: float = 1e-4
     """MAPPO's learning rate (the paper's; the cpu profile's 3e-4 is for a start from scratch)."""
     mappo_num_envs: int = 64
@@ -180,6 +184,8 @@ class PipelineConfig:
             raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
         if self.seed < 0:
             raise ValueError(f"PipelineConfig.seed must be >= 0, got {self.seed}")
+        if self.mappo_desired_kl < 0:
+            raise ValueError(f"PipelineConfig.mappo_desired_kl must be >= 0, got {self.mappo_desired_kl}")
         if self.mappo_time_budget_s <= 0:
             raise ValueError(
                 f"PipelineConfig.mappo_time_budget_s must be > 0 s, got {self.mappo_time_budget_s}"

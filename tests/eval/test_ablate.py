@@ -7,6 +7,7 @@ import json
 import pytest
 
 from dydex.eval.ablate import (
+    START,
     AblateConfig,
     ablate,
     ablation_csv,
@@ -18,8 +19,9 @@ from dydex.eval.ablate import (
 )
 
 
-def test_variant_overrides():
-    cfg = AblateConfig(seeds=[3], lambdas=[0.05], budget_s=120)
+def test_variant_overrides_from_scratch():
+    cfg = AblateConfig(seeds=[3], lambdas=[0.05], budget_s=120, init_from=None)
+    # Without a start every variant is from scratch: "no_expert_init" would be "ours" again.
     assert variant_names(cfg) == [
         "ours",
         "no_multi_agent",
@@ -31,7 +33,7 @@ def test_variant_overrides():
     ours = variant_config(cfg, "ours", 3)
     assert (ours.algo.algo, ours.algo.lambda_reg, ours.algo.hybrid_advantage) == ("mappo", 0.2, True)
     assert ours.env.feature_source == "geometric" and ours.seed == 3 and ours.time_budget_s == 120
-    assert ours.run_name == "ours__s3"
+    assert ours.run_name == "ours__s3" and ours.init_from is None
     assert variant_config(cfg, "no_multi_agent", 3).algo.algo == "ppo"
     no_reg = variant_config(cfg, "no_human_reg", 3).algo
     assert no_reg.lambda_reg == 0.0 and no_reg.human_policy is None
@@ -49,6 +51,32 @@ def test_variant_overrides():
     assert [lambda_of(cfg, n) for n in variant_names(cfg)] == [0.2, None, 0.0, None, None, 0.05]
 
 
+def test_variants_from_the_committed_start():
+    cfg = AblateConfig(seeds=[0], lambdas=[], budget_s=60)
+    assert cfg.init_from == START and variant_names(cfg)[-1] == "no_expert_init"
+    start = json.loads((START.parent / "config.json").read_text())
+    ours = variant_config(cfg, "ours", 0)
+    assert ours.init_from == START
+    assert (ours.algo.warm_start_std, ours.algo.critic_warmup, ours.algo.lr, ours.algo.desired_kl) == (
+        0.01,
+        20,
+        1e-4,
+        0.01,
+    )
+    assert ours.algo.hidden == tuple(start["algo"]["hidden"]) == (256, 256, 128)
+    # The start's observations and arm filter, in every variant (from scratch too).
+    for name in variant_names(cfg):
+        v = variant_config(cfg, name, 0)
+        assert v.env.action_filter == tuple(start["env"]["action_filter"]) == (0.5, 0.35)
+        assert v.env.thrower_history == start["env"]["thrower_history"] == 4
+    joint = variant_config(cfg, "no_multi_agent", 0)
+    assert (joint.algo.algo, joint.algo.hidden, joint.init_from) == ("ppo", (512, 512, 256), START)
+    scratch = variant_config(cfg, "no_expert_init", 0)
+    assert scratch.init_from is None and scratch.algo.lr == 3e-4 and scratch.algo.critic_warmup == 0
+    assert scratch.algo.desired_kl == 0.0
+    assert variant_config(cfg, "open_loop", 0).init_from == START
+
+
 @pytest.mark.parametrize(
     ("kw", "match"),
     [
@@ -58,6 +86,9 @@ def test_variant_overrides():
         ({"variants": ["ours", "magic"]}, "AblateConfig.variants must be among"),
         ({"lambdas": [1.5]}, r"AblateConfig.lambdas must lie in \[0, 1\]"),
         ({"eval_episodes": 0}, "AblateConfig.eval_episodes must be >= 1"),
+        ({"eval_envs_per_object": 0}, "AblateConfig.eval_envs_per_object must be >= 1"),
+        ({"init_from": "nowhere.pt"}, "AblateConfig.init_from: no such checkpoint file nowhere.pt"),
+        ({"warm_std": 0}, "warm_std and warm_lr must be > 0, critic_warmup and desired_kl"),
     ],
 )
 def test_bad_config_names_the_field(kw, match):
@@ -69,12 +100,12 @@ def test_table_is_the_mean_over_seeds():
     runs = {
         "ours": [
             {
-                "train": {"hit_rate": 1.0, "success_rate": 0.5},
-                "unseen": {"hit_rate": 0.5, "success_rate": 0.25},
+                "train": {"hit_rate": 1.0, "success_rate": 0.5, "episodes": 100},
+                "unseen": {"hit_rate": 0.5, "success_rate": 0.25, "episodes": 100},
             },
             {
-                "train": {"hit_rate": 0.5, "success_rate": 0.0},
-                "unseen": {"hit_rate": 0.5, "success_rate": 0.75},
+                "train": {"hit_rate": 0.5, "success_rate": 0.0, "episodes": 100},
+                "unseen": {"hit_rate": 0.5, "success_rate": 0.75, "episodes": 100},
             },
         ]
     }
@@ -83,12 +114,15 @@ def test_table_is_the_mean_over_seeds():
         "seeds": 2,
         "train_hit_rate": 0.75,
         "train_success_rate": 0.25,
+        "train_episodes": 200,
         "unseen_hit_rate": 0.5,
         "unseen_success_rate": 0.5,
+        "unseen_episodes": 200,
     }
     md = ablation_markdown(table)
-    assert "| Ours | 75.0% | 25.0% | 50.0% | 50.0% | 2 |" in md
-    assert ablation_csv(table).splitlines()[1] == "ours,0.75,0.25,0.5,0.5,2"
+    # Standard errors: sqrt(0.25 * 0.75 / 200) = 3.06 %, sqrt(0.5 * 0.5 / 200) = 3.54 %.
+    assert "| Ours | 75.0% | 25.0 ± 3.1% | 50.0% | 50.0 ± 3.5% | 2 |" in md
+    assert ablation_csv(table).splitlines()[1] == "ours,0.75,0.25,0.5,0.5,2,200,200"
 
 
 def test_tiny_ablation_end_to_end_and_rerun_reuses_it(tmp_path):
@@ -99,6 +133,7 @@ def test_tiny_ablation_end_to_end_and_rerun_reuses_it(tmp_path):
         lambdas=[],
         num_envs=9,
         eval_episodes=1,
+        init_from=None,
         out=tmp_path,
     )
     text = ablate(cfg)
@@ -115,3 +150,25 @@ def test_tiny_ablation_end_to_end_and_rerun_reuses_it(tmp_path):
     # A second call finds every run finished and evaluated: nothing is trained again.
     assert ablate(cfg) == text
     assert (tmp_path / "ours__s0" / "progress.csv").read_text() == progress
+
+
+def test_tiny_ablation_from_the_start_evaluates_the_start_too(tmp_path):
+    cfg = AblateConfig(
+        budget_s=0,
+        iterations=1,
+        variants=["no_multi_agent"],
+        lambdas=[],
+        num_envs=9,
+        eval_episodes=1,
+        eval_envs_per_object=1,
+        out=tmp_path,
+    )
+    text = ablate(cfg)
+    assert "| Start (no training) |" in text and "| w.o. Multi-Agent |" in text
+    assert f"from `{START}`" in text
+    saved = json.loads((tmp_path / "ablation.json").read_text())
+    assert list(saved["table"]) == ["start", "no_multi_agent"]
+    # One iteration in the critics' warm-up moves no actor: the single agent acts as the start.
+    start = saved["table"]["start"]
+    assert saved["table"]["no_multi_agent"]["train_success_rate"] == start["train_success_rate"]
+    assert start["train_episodes"] == 9 and start["unseen_episodes"] == 9

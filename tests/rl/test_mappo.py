@@ -1,11 +1,14 @@
-"""MAPPO pieces: the KL regulariser, one update on a fixed batch, running normalisers."""
+"""MAPPO pieces: the KL regulariser, one update on a fixed batch, running normalisers, the trust region."""
+
+import copy
 
 import pytest
 import torch
 
 from dydex.policies.networks import RunningNorm
 from dydex.rl.config import MAPPOConfig
-from dydex.rl.mappo import Agent, AgentSpec, Batch, gaussian_kl, update
+from dydex.rl.mappo import Agent, AgentSpec
+from dydex.rl.ppo import Batch, gaussian_kl, update
 
 
 def test_gaussian_kl_matches_torch():
@@ -113,3 +116,59 @@ def test_anchor_pulls_the_actor_back_toward_its_start():
     assert stats["kl_anchor"] > 0.0
     idle = update(agent, cfg, batch, torch.Generator().manual_seed(0), anchor=start.actor, anchor_coef=0.0)
     assert "kl_anchor" not in idle
+
+
+def test_trust_region_by_hand_worked_kls():
+    from dydex.rl.ppo import adapt_rate, mean_kl
+
+    # log r = +-0.1: KL = mean((r - 1) - log r) = (0.0051709 + 0.0048374) / 2 = 0.0050042.
+    assert mean_kl(torch.exp(torch.tensor([0.1, -0.1]))) == pytest.approx(0.0050042, abs=1e-7)
+    assert mean_kl(torch.ones(5)) == 0.0
+    # Replicas sum (total, count) before dividing: two identical ones give the same mean.
+    assert mean_kl(torch.exp(torch.tensor([0.1, -0.1])), lambda t: 2 * t) == pytest.approx(
+        0.0050042, abs=1e-7
+    )
+    cfg = MAPPOConfig(lr=1e-4, desired_kl=0.01, actor_lr_min=1e-6)
+    group = {"lr": 1e-4}
+    # Within [desired / 2, 2 desired]: the step stays, the rate is kept.
+    assert adapt_rate(group, cfg, 0.0050042) is True and group["lr"] == 1e-4
+    # log r = +-0.3 gives 0.0453385 > 0.02: the step is undone, the rate / 1.5.
+    assert adapt_rate(group, cfg, 0.0453385) is False and group["lr"] == pytest.approx(1e-4 / 1.5)
+    # Under 0.005: the rate x 1.5, never above MAPPOConfig.lr ...
+    assert adapt_rate(group, cfg, 0.001) is True and group["lr"] == pytest.approx(1e-4)
+    assert adapt_rate(group, cfg, 0.0) is True and group["lr"] == 1e-4
+    # ... and never under actor_lr_min.
+    group["lr"] = 1.2e-6
+    assert adapt_rate(group, cfg, 1.0) is False and group["lr"] == 1e-6
+    with pytest.raises(ValueError, match=r"MAPPOConfig.actor_lr_min must be in \(0, lr\]"):
+        MAPPOConfig(lr=1e-4, actor_lr_min=1e-3)
+
+
+def test_trust_region_bounds_one_update_of_a_narrow_policy():
+    # A warm actor (a last layer that is not near zero) at a sigma of 0.01, Adam at 1e-3: eight
+    # epochs move the policy by a KL of hundreds of nats; with desired_kl 0.01 every kept step
+    # stays within 0.02 of the rollout's policy, the rate falls, and the critic still learns.
+    def run(desired_kl):
+        torch.manual_seed(0)
+        cfg = MAPPOConfig(
+            hidden=(32, 32), epochs=8, minibatch_size=256, lr=1e-3, init_std=0.01, desired_kl=desired_kl
+        )
+        agent = Agent(AgentSpec("thrower", 6, 4, 5), cfg)
+        torch.nn.init.normal_(agent.actor.net[-1].weight, std=0.3)
+        start = copy.deepcopy(agent.actor)
+        batch = _batch(agent)
+        value_before = ((agent.critic(batch.state) - batch.returns) ** 2).mean().item()
+        stats = update(agent, cfg, batch, torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            kl = gaussian_kl(start.distribution(batch.obs), agent.actor.distribution(batch.obs)).mean()
+            value_after = ((agent.critic(batch.state) - batch.returns) ** 2).mean().item()
+        return kl.item(), stats, value_after < value_before, agent, start
+
+    free, free_stats, _, _, _ = run(0.0)
+    held, stats, critic_learns, agent, start = run(0.01)
+    assert free > 100.0 and "actor_lr" not in free_stats
+    assert held <= 0.02 and critic_learns
+    assert stats["actor_steps"] < 8 and stats["actor_lr"] < 1e-3
+    if stats["actor_steps"] == 0:  # the first step was undone: the actor is the rollout's exactly
+        for a, b in zip(agent.actor.parameters(), start.parameters(), strict=True):
+            assert torch.equal(a, b)

@@ -339,6 +339,29 @@ def test_critic_warmup_holds_the_actors_still_then_lets_them_learn(tmp_path):
     assert trainer.algorithm.state_dict()["updates"] == 3
 
 
+def test_one_agent_on_both_arms_warm_starts_from_a_pair_acting_as_it(tmp_path):
+    source = Trainer(tiny(tmp_path, iterations=1, run_name="pair", seed=1))
+    source.train()
+    ckpt = tmp_path / "pair" / "checkpoint.pt"
+    joint = dataclasses.replace(tiny(tmp_path).algo, algo="ppo", hidden=(64, 64))
+    warm = Trainer(tiny(tmp_path, iterations=0, run_name="joint", init_from=ckpt, algo=joint))
+    pair = source.algorithm.agents
+    (agent,) = warm.algorithm.agents.values()
+    torch.manual_seed(0)
+    obs = {a: torch.randn(16, pair[a].actor.obs_norm.mean.numel()) for a in ("thrower", "catcher")}
+    with torch.no_grad():
+        want = torch.cat([pair[a].actor(obs[a]) for a in ("thrower", "catcher")], dim=1)
+        got = agent.actor(torch.cat([obs["thrower"], obs["catcher"]], dim=1))
+    assert got.shape == (16, 26) and torch.allclose(got, want, atol=1e-5)
+    # Its critic is its own (the pair's see another input), as the profile initialises it.
+    fresh = Trainer(tiny(tmp_path, iterations=0, run_name="fresh", algo=joint))
+    (own,) = fresh.algorithm.agents.values()
+    assert torch.equal(agent.critic.net[0].weight, own.critic.net[0].weight)
+    with pytest.raises(ValueError, match=r"init_from: its agent's actor.net.0.weight is \(64, "):
+        narrow = dataclasses.replace(joint, hidden=(48, 48))
+        Trainer(tiny(tmp_path, iterations=0, run_name="narrow", init_from=ckpt, algo=narrow))
+
+
 def test_warm_start_anchor_holds_the_start_and_its_normalisers_stay_frozen(tmp_path):
     source = Trainer(tiny(tmp_path, iterations=2, run_name="source", seed=1))
     source.train()
@@ -374,11 +397,13 @@ def test_warm_start_anchor_holds_the_start_and_its_normalisers_stay_frozen(tmp_p
     assert thawed.algorithm.anchors == {}
 
 
-def test_anchored_warm_start_resumes_exactly(tmp_path):
+def _warm_run_resumes_exactly(tmp_path, **algo_changes):
+    """A warm-started run of 3 iterations, and the same killed after 2 and resumed: both trainers,
+    their networks checked equal."""
     source = Trainer(tiny(tmp_path, iterations=1, run_name="source", seed=1))
     source.train()
     ckpt = tmp_path / "source" / "checkpoint.pt"
-    algo = dataclasses.replace(tiny(tmp_path).algo, anchor_coef=0.3)
+    algo = dataclasses.replace(tiny(tmp_path).algo, **algo_changes)
     full = Trainer(tiny(tmp_path, iterations=3, run_name="full", init_from=ckpt, algo=algo))
     full.train()
     Trainer(tiny(tmp_path, iterations=2, run_name="killed", init_from=ckpt, algo=algo)).train()
@@ -387,6 +412,23 @@ def test_anchored_warm_start_resumes_exactly(tmp_path):
     a, b = _params(full), _params(resumed)
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    return full, resumed
+
+
+def test_a_trust_region_run_resumes_with_its_actor_rate(tmp_path):
+    # A warm start at sigma 0.01 and a rate of 1e-2: the actors' steps leave a trust region of 1e-3
+    # and their rates fall (the critics' stay); a killed run resumes with those rates exactly.
+    full, resumed = _warm_run_resumes_exactly(tmp_path, desired_kl=1e-3, lr=1e-2, warm_start_std=0.01)
+    for name, agent in full.algorithm.agents.items():
+        actor, critic = agent.optimizer.param_groups
+        assert actor["lr"] < 1e-2 and critic["lr"] == 1e-2
+        assert resumed.algorithm.agents[name].optimizer.param_groups[0]["lr"] == actor["lr"]
+    rows = list(csv.DictReader((tmp_path / "full" / "progress.csv").open()))
+    assert float(rows[-1]["losses/thrower/actor_lr"]) < 1e-2
+
+
+def test_anchored_warm_start_resumes_exactly(tmp_path):
+    full, resumed = _warm_run_resumes_exactly(tmp_path, anchor_coef=0.3)
     assert resumed.algorithm.frozen_norm == {"thrower", "catcher"}
     for name, anchor in resumed.algorithm.anchors.items():
         for k, v in anchor.state_dict().items():

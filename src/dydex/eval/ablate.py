@@ -1,24 +1,31 @@
 """`dydex ablate`: the paper's ablation study and lambda_reg sweep (§IV), same seeds and budget.
 
-    dydex ablate --budget-s 600 --seeds 0            # this machine: 10 min per variant and seed
-    dydex ablate --profile paper --budget-s 0 --iterations 10000 --seeds 0 1 2   # a GPU, the paper's
+    dydex ablate                                     # this machine: 250 iterations per variant and seed
+    dydex ablate --profile paper --iterations 10000 --seeds 0 1 2 --eval-episodes 1000   # a GPU
+    dydex ablate --init-from None                    # every variant from scratch
 
-Variants (each a set of overrides of the profile's TrainConfig):
+Every variant starts from one pair (`--init-from`, by default `checkpoints/ablation_start`: the
+paper's Algorithm 1 from a good start), with its observations and arm filter, a low sigma and
+critics that learn alone first; `start` is that pair evaluated as the runs are. Variants (each a
+set of overrides of the profile's TrainConfig):
 
     ours            MAPPO, human regularisation (lambda_reg 0.2, pi* from --human-policy),
                     hybrid advantage, visual features f
-    no_multi_agent  one PPO agent on both arms (26-dim action, joint observation)
+    no_multi_agent  one PPO agent on both arms (26-dim action, joint observation), from the pair's
+                    actors side by side (`policies.networks.block_diagonal`: it acts as the pair)
     no_human_reg    lambda_reg = 0
     no_hybrid       plain GAE advantages
     open_loop       no visual features (f = 0: the "none" feature source)
+    no_expert_init  ours from scratch (the profile's initialisation and learning rate)
     lambda_X        the sweep: ours with lambda_reg = X (X in --lambdas; 0.2 is `ours`, 0 `no_human_reg`)
 
 Each run trains for `--budget-s` seconds of wall-clock (or `--iterations`, whichever comes first)
 into `OUT/VARIANT__sSEED`, then is evaluated with `dydex eval` on the training and the unseen
-objects (`--eval-episodes` per object). Runs are resumable: a run directory that holds a
-checkpoint continues (a finished one is only re-evaluated when its eval file is missing). Written:
-`OUT/ablation.md|csv|json` (the paper's table layout, mean over seeds), `OUT/curves.png` (success
-and hit rate vs samples per variant) and `OUT/lambda_sweep.png` (success vs lambda_reg).
+objects (`--eval-episodes` per object, its policy's mean action). Runs are resumable: a run
+directory that holds a checkpoint continues (a finished one is only re-evaluated when its eval
+file is missing). Written: `OUT/ablation.md|csv|json` (the paper's table layout, mean over seeds,
+each success rate with its binomial standard error), `OUT/curves.png` (success and hit rate vs
+samples per variant) and `OUT/lambda_sweep.png` (success vs lambda_reg).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import csv
 import dataclasses
 import io
 import json
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,36 +43,62 @@ import numpy as np
 from dydex.eval.plots import variant_lambda
 from dydex.serialize import to_jsonable
 
-VARIANTS = ("ours", "no_multi_agent", "no_human_reg", "no_hybrid", "open_loop")
+VARIANTS = ("ours", "no_multi_agent", "no_human_reg", "no_hybrid", "open_loop", "no_expert_init")
 LABELS = {
+    "start": "Start (no training)",
     "ours": "Ours",
     "no_multi_agent": "w.o. Multi-Agent",
     "no_human_reg": "w.o. Human-Reg.",
     "no_hybrid": "w.o. Hybrid Adv.",
     "open_loop": "Open-Loop",
+    "no_expert_init": "w.o. Expert Init",
 }
+START = Path("checkpoints/ablation_start/checkpoint.pt")
+"""The pair every variant starts from: the first catcher pass of `dydex pipeline` run from nothing
+(OUT/catcher_pass1: the ensemble's pair, its catcher distilled again from the privileged catcher
+on its own thrower's throws), 256 wide, so that an update costs what the profile's does."""
 
 
 @dataclass
 class AblateConfig:
     """Train and evaluate the ablation variants and the lambda_reg sweep with one budget."""
 
-    budget_s: float = 600.0
-    """Wall-clock seconds of training per variant and seed (0: train for --iterations)."""
-    iterations: int = 100000
-    """Iteration cap per run (the profile's rollout size sets the samples per iteration)."""
+    budget_s: float = 0.0
+    """Wall-clock seconds of training per variant and seed (0: train for --iterations alone, the
+    same samples for every variant whatever else the machine runs)."""
+    iterations: int = 250
+    """Iteration cap per run (the profile's rollout size sets the samples per iteration: 250 x
+    2,048 = 0.5 M in the cpu profile)."""
     profile: str = "cpu"
     """Training profile the variants override ("cpu" or "paper")."""
     seeds: list[int] = field(default_factory=lambda: [0])
     """Seeds; every variant runs every seed."""
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    """Which of the ablation variants to run."""
+    """Which of the ablation variants to run ("no_expert_init" only runs with `init_from`: without
+    one every variant starts from scratch, and it would be "ours" again)."""
+    init_from: Path | None = START
+    """The checkpoint every variant but "no_expert_init" starts from (its run directory's config.json
+    gives the observations and the arm filter, `rl.config.warm_env`; "no_multi_agent" starts from
+    its actors side by side, `policies.networks.block_diagonal`); None: every variant from scratch,
+    the profile's settings (the paper's ablation)."""
+    warm_std: float = 0.01
+    """With `init_from`: the actors' sigma at the start (`MAPPOConfig.warm_start_std`; the pipeline's
+    MAPPO stage's)."""
+    critic_warmup: int = 20
+    """With `init_from`: iterations in which only the critics learn."""
+    warm_lr: float = 1e-4
+    """With `init_from`: the learning rate (the paper's; the profile's is for a start from scratch)."""
+    desired_kl: float = 0.01
+    """With `init_from`: the actors' trust region (`MAPPOConfig.desired_kl`; 0: a fixed rate, with
+    which every variant lost the start's throws at its first actor update, docs/results.md)."""
     lambdas: list[float] = field(default_factory=lambda: [0.05, 0.5])
     """Extra lambda_reg values of the sweep (0 and 0.2 come from no_human_reg and ours)."""
     human_policy: Path = Path("checkpoints/human/policy.pt")
     """pi* for the human-regularised variants."""
-    eval_episodes: int = 100
+    eval_episodes: int = 48
     """Evaluation episodes per object (training and unseen objects)."""
+    eval_envs_per_object: int = 16
+    """Parallel envs per object in the evaluation (`EvalConfig.envs_per_object`)."""
     num_envs: int = 0
     """Training envs per run (0: the profile's)."""
     out: Path = Path("runs/ablate")
@@ -84,31 +118,66 @@ class AblateConfig:
         unknown = set(self.variants) - set(VARIANTS)
         if unknown:
             raise ValueError(f"AblateConfig.variants must be among {VARIANTS}, got {sorted(unknown)}")
+        if self.init_from is not None:
+            if not Path(self.init_from).is_file():
+                raise ValueError(f"AblateConfig.init_from: no such checkpoint file {self.init_from}")
+            if not (Path(self.init_from).parent / "config.json").is_file():
+                raise ValueError(f"AblateConfig.init_from: no config.json beside {self.init_from}")
+        if not self.warm_std > 0 or not self.warm_lr > 0 or self.critic_warmup < 0 or self.desired_kl < 0:
+            raise ValueError(
+                "AblateConfig: warm_std and warm_lr must be > 0, critic_warmup and desired_kl >= 0, got "
+                f"{self.warm_std}, {self.warm_lr}, {self.critic_warmup}, {self.desired_kl}"
+            )
         for lam in self.lambdas:
             if not 0.0 <= lam <= 1.0:
                 raise ValueError(f"AblateConfig.lambdas must lie in [0, 1], got {lam}")
         if self.eval_episodes < 1:
             raise ValueError(f"AblateConfig.eval_episodes must be >= 1, got {self.eval_episodes}")
+        if self.eval_envs_per_object < 1:
+            raise ValueError(
+                f"AblateConfig.eval_envs_per_object must be >= 1, got {self.eval_envs_per_object}"
+            )
         if self.num_envs < 0:
             raise ValueError(f"AblateConfig.num_envs must be >= 0, got {self.num_envs}")
 
 
 def variant_names(cfg: AblateConfig) -> list[str]:
     """The runs of one seed: the chosen variants, then the extra lambda values of the sweep."""
-    return list(cfg.variants) + [f"lambda_{lam:g}" for lam in cfg.lambdas]
+    variants = [v for v in cfg.variants if cfg.init_from is not None or v != "no_expert_init"]
+    return variants + [f"lambda_{lam:g}" for lam in cfg.lambdas]
 
 
 def variant_config(cfg: AblateConfig, name: str, seed: int):
     """The TrainConfig of one variant and seed."""
-    from dydex.rl.config import PROFILES
+    from dydex.rl.config import PROFILES, warm_env
 
     base = PROFILES[cfg.profile]()
     algo = dataclasses.replace(
         base.algo, lambda_reg=0.2, human_policy=cfg.human_policy, hybrid_advantage=True
     )
     env = base.env if cfg.num_envs == 0 else dataclasses.replace(base.env, num_envs=cfg.num_envs)
+    init = None
+    if cfg.init_from is not None:
+        start = Path(cfg.init_from).parent
+        env = warm_env(env, start)  # the same task for every variant, the start's observations
+        if name != "no_expert_init":
+            init = Path(cfg.init_from)
+            own = json.loads((start / "config.json").read_text())["algo"]
+            algo = dataclasses.replace(
+                algo,
+                hidden=tuple(own["hidden"]),
+                agent_hidden=dict(own.get("agent_hidden", {})),
+                warm_start_std=cfg.warm_std,
+                critic_warmup=cfg.critic_warmup,
+                lr=cfg.warm_lr,
+                desired_kl=cfg.desired_kl,
+            )
     if name == "no_multi_agent":
-        algo = dataclasses.replace(algo, algo="ppo")
+        # One actor on both arms; from a pair, its actors side by side (their widths added).
+        widths = [algo.hidden_of(a) for a in ("thrower", "catcher")] if init else [algo.hidden]
+        algo = dataclasses.replace(
+            algo, algo="ppo", hidden=tuple(int(sum(w)) for w in zip(*widths, strict=True)), agent_hidden={}
+        )
     elif name == "no_human_reg":
         algo = dataclasses.replace(algo, lambda_reg=0.0, human_policy=None)
     elif name == "no_hybrid":
@@ -118,7 +187,7 @@ def variant_config(cfg: AblateConfig, name: str, seed: int):
     elif name.startswith("lambda_"):
         lam = float(name.removeprefix("lambda_"))
         algo = dataclasses.replace(algo, lambda_reg=lam, human_policy=cfg.human_policy if lam > 0 else None)
-    elif name != "ours":
+    elif name not in ("ours", "no_expert_init"):
         raise ValueError(f"unknown ablation variant {name!r}")
     return dataclasses.replace(
         base,
@@ -130,6 +199,7 @@ def variant_config(cfg: AblateConfig, name: str, seed: int):
         log_dir=Path(cfg.out),
         run_name=f"{name}__s{seed}",
         profile=f"{cfg.profile}-{name}",
+        init_from=init,
     )
 
 
@@ -168,28 +238,41 @@ def ablate(cfg: AblateConfig) -> str:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
+
+    def scores(run_dir: Path, seed: int) -> dict:
+        out = {}
+        for objects in ("train", "unseen"):
+            path = run_dir / f"eval_{objects}" / "eval.json"
+            if not path.exists():
+                evaluate(
+                    EvalConfig(
+                        checkpoint=run_dir,
+                        objects=objects,
+                        episodes=cfg.eval_episodes,
+                        envs_per_object=cfg.eval_envs_per_object,
+                        seed=seed,
+                        human_policy=None,
+                        out=path.parent,
+                    )
+                )
+            out[objects] = json.loads(path.read_text())["table"]["average"]
+        return out
+
+    for seed in cfg.seeds if cfg.init_from is not None else ():
+        # The start itself, evaluated as the variants are (its evaluation lives under OUT/start__sSEED).
+        start = out / f"start__s{seed}"
+        start.mkdir(exist_ok=True)
+        for name in ("checkpoint.pt", "config.json"):
+            if not (start / name).exists():
+                shutil.copy(Path(cfg.init_from).parent / name, start / name)
+        results.setdefault("start", []).append(scores(start, seed))
     for name in variant_names(cfg):
         for seed in cfg.seeds:
             train_cfg = variant_config(cfg, name, seed)
             run_dir = out / train_cfg.run_name
             if not _finished(run_dir, cfg):
                 _train_one(train_cfg)
-            scores = {}
-            for objects in ("train", "unseen"):
-                path = run_dir / f"eval_{objects}" / "eval.json"
-                if not path.exists():
-                    evaluate(
-                        EvalConfig(
-                            checkpoint=run_dir,
-                            objects=objects,
-                            episodes=cfg.eval_episodes,
-                            seed=seed,
-                            human_policy=None,
-                            out=path.parent,
-                        )
-                    )
-                scores[objects] = json.loads(path.read_text())["table"]["average"]
-            results.setdefault(name, []).append(scores)
+            results.setdefault(name, []).append(scores(run_dir, seed))
     table = summarise_ablation(results)
     (out / "ablation.json").write_text(json.dumps({"config": to_jsonable(cfg), "table": table}, indent=2))
     (out / "ablation.csv").write_text(ablation_csv(table))
@@ -213,33 +296,46 @@ def summarise_ablation(results: dict[str, list[dict]]) -> dict[str, dict[str, fl
         for objects in ("train", "unseen"):
             for metric in ("hit_rate", "success_rate"):
                 row[f"{objects}_{metric}"] = float(np.mean([r[objects][metric] for r in runs]))
+            row[f"{objects}_episodes"] = int(sum(r[objects].get("episodes", 0) for r in runs))
         table[name] = row
     return table
 
 
 def ablation_markdown(table: dict[str, dict[str, float]], cfg: AblateConfig | None = None) -> str:
-    """The paper's Table "Ablation study" layout."""
+    """The paper's Table "Ablation study" layout; each success rate with its binomial standard error
+    sqrt(p (1 - p) / n) over the n episodes behind it."""
     lines = [
         "| | train hit | train success | unseen hit | unseen success | seeds |",
         "|---|---|---|---|---|---|",
     ]
     for name, row in table.items():
         label = LABELS.get(name, f"lambda_reg = {name.removeprefix('lambda_')}")
-        cells = [f"{100 * row[k]:.1f}%" for k in ("train_hit_rate", "train_success_rate")]
-        cells += [f"{100 * row[k]:.1f}%" for k in ("unseen_hit_rate", "unseen_success_rate")]
+        cells = []
+        for objects in ("train", "unseen"):
+            p, n = row[f"{objects}_success_rate"], row.get(f"{objects}_episodes", 0)
+            error = f" ± {100 * np.sqrt(p * (1 - p) / n):.1f}" if n else ""
+            cells += [f"{100 * row[f'{objects}_hit_rate']:.1f}%", f"{100 * p:.1f}{error}%"]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {row['seeds']} |")
     if cfg is not None:
+        start = (
+            f"every variant but w.o. Expert Init from `{cfg.init_from}` (sigma {cfg.warm_std:g}, lr "
+            f"{cfg.warm_lr:g}, desired KL {cfg.desired_kl:g}, critics alone for {cfg.critic_warmup} "
+            "iterations)"
+            if cfg.init_from is not None
+            else "every variant from scratch"
+        )
         lines += [
             "",
             f"Budget: {cfg.budget_s:g} s of training per run (iteration cap {cfg.iterations}), profile "
-            f"`{cfg.profile}`, seeds {cfg.seeds}; evaluation {cfg.eval_episodes} episodes per object, "
-            "domain randomisation on.",
+            f"`{cfg.profile}`, seeds {cfg.seeds}, {start}; evaluation {cfg.eval_episodes} episodes per "
+            "object, domain randomisation on.",
         ]
     return "\n".join(lines)
 
 
 def ablation_csv(table: dict[str, dict[str, float]]) -> str:
     keys = ["train_hit_rate", "train_success_rate", "unseen_hit_rate", "unseen_success_rate", "seeds"]
+    keys += [k for k in ("train_episodes", "unseen_episodes") if all(k in row for row in table.values())]
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(["variant", *keys])

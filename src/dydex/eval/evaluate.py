@@ -32,7 +32,8 @@ from dydex.envs.handover import FAILURES, HandoverEnv
 from dydex.eval.metrics import Outcome, episode_outcome, release_step, summarise, throw_figures, throw_window
 from dydex.eval.report import markdown, to_csv
 from dydex.rl.config import MAPPOConfig
-from dydex.rl.mappo import Agent, gaussian_kl
+from dydex.rl.mappo import Agent
+from dydex.rl.ppo import gaussian_kl
 from dydex.serialize import from_jsonable
 
 

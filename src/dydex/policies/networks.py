@@ -109,3 +109,29 @@ class Critic(nn.Module):
     def value(self, state: torch.Tensor) -> torch.Tensor:
         """Value in return units."""
         return self.value_norm.denormalize(self(state).unsqueeze(-1)).squeeze(-1)
+
+
+def block_diagonal(actors: list[dict[str, torch.Tensor]], prefix: str = "") -> dict[str, torch.Tensor]:
+    """One `GaussianActor` state that acts as `actors` side by side.
+
+    Given the state dicts of actors with the same depth (their entries under `prefix`, which the
+    result keeps: "actor." for `rl.mappo` agents), returns the state of one actor whose input is
+    their observations concatenated, whose every layer holds theirs on its diagonal (the
+    off-diagonal blocks zero, so no unit reads another actor's) and whose output is their actions
+    concatenated: its mean action equals theirs exactly. Widths add up: actors of (256, 256, 128)
+    twice make (512, 512, 256). The normaliser is theirs concatenated (its count the smallest).
+    """
+    actors = [{k: v for k, v in a.items() if k.startswith(prefix)} for a in actors]
+    keys = list(actors[0])
+    if any(list(a) != keys for a in actors):
+        raise ValueError("block_diagonal: the actors must have the same layers")
+    out = {}
+    for key in keys:
+        parts = [a[key] for a in actors]
+        if key.endswith(".weight"):
+            out[key] = torch.block_diag(*parts)
+        elif key.endswith("count"):
+            out[key] = torch.stack(parts).min()
+        else:
+            out[key] = torch.cat(parts)
+    return out

@@ -84,6 +84,17 @@ class MAPPOConfig:
     anchor_decay: int = 0
     """Updates over which `anchor_coef` falls linearly to 0, counted from the end of the critic
     warm-up (0: it stays constant)."""
+    desired_kl: float = 0.0
+    """The actor's trust region (0: off, a fixed learning rate). With it, the actor has its own
+    learning rate (the critic keeps `lr`) and every actor step is measured on its minibatch,
+    KL(pi_old || pi) by the (r - 1) - log r estimate: a step above twice this is undone, the rate
+    divided by 1.5 and the actor stops for the rollout (the critic goes on); under half of it the
+    rate is multiplied by 1.5, never above `lr` nor under `actor_lr_min` (rsl_rl's "adaptive"
+    schedule, with the step checked after it is taken). Adam's step is the same size whatever the
+    gradient's scale, so at a warm start's sigma of 0.01 eight steps at 1e-4 moved the pair's
+    policy by a KL of 60-110 nats in one iteration (docs/results.md, Ablations)."""
+    actor_lr_min: float = 1e-8
+    """The smallest learning rate `desired_kl` brings the actor's to."""
     freeze_warm_norm: bool = True
     """The warm-started actors keep the observation normalisers they were trained with (False:
     these go on folding in every rollout, as a fresh actor's do). A distilled actor's normaliser
@@ -111,6 +122,8 @@ class MAPPOConfig:
             "critic_warmup": self.critic_warmup >= 0,
             "anchor_coef": self.anchor_coef >= 0.0,
             "anchor_decay": self.anchor_decay >= 0,
+            "desired_kl": self.desired_kl >= 0.0,
+            "actor_lr_min": 0.0 < self.actor_lr_min <= self.lr,
             "warm_start_std": self.warm_start_std >= 0.0,
         }
         allowed = {
@@ -122,6 +135,8 @@ class MAPPOConfig:
             "rollout_steps": ">= 1",
             "critic_warmup": ">= 0",
             "anchor_decay": ">= 0",
+            "desired_kl": ">= 0",
+            "actor_lr_min": "in (0, lr]",
         }
         for name, ok in checks.items():
             if not ok:
@@ -217,6 +232,30 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.init_from: no such checkpoint file {self.init_from}")
         if self.resume is not None and not (Path(self.resume) / "checkpoint.pt").exists():
             raise ValueError(f"TrainConfig.resume: no checkpoint.pt in {self.resume}")
+
+
+WARM_ENV_FIELDS = (
+    "feature_source",
+    "action_filter",
+    "thrower_history",
+    "catcher_history",
+    "averaged",
+    "command_obs",
+    "average_weight",
+)
+"""The env settings a warm start takes from the run that made its checkpoint: what its actors see
+and the arm filter they act through."""
+
+
+def warm_env(env: EnvConfig, start: str | Path) -> EnvConfig:
+    """`env` with the `WARM_ENV_FIELDS` of the run directory `start` (its config.json's "env"), so
+    that the networks `TrainConfig.init_from` gives a run see the observations they learned on."""
+    path = Path(start) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"warm start: no config.json in {start} (the run that made its checkpoint)")
+    own = json.loads(path.read_text())["env"]
+    changes = {k: tuple(own[k]) if isinstance(own[k], list) else own[k] for k in WARM_ENV_FIELDS if k in own}
+    return dataclasses.replace(env, **changes)
 
 
 HUMAN_POLICY = Path("checkpoints/human/policy.pt")
