@@ -123,6 +123,9 @@ def test_table_is_the_mean_over_seeds():
     # Standard errors: sqrt(0.25 * 0.75 / 200) = 3.06 %, sqrt(0.5 * 0.5 / 200) = 3.54 %.
     assert "| Ours | 75.0% | 25.0 ± 3.1% | 50.0% | 50.0 ± 3.5% | 2 |" in md
     assert ablation_csv(table).splitlines()[1] == "ours,0.75,0.25,0.5,0.5,2,200,200"
+    # At 0 (or 1) there is no standard error to quote; the count is.
+    table["ours"]["unseen_success_rate"] = 0.0
+    assert "| 50.0% | 0.0% (0 of 200) | 2 |" in ablation_markdown(table)
 
 
 def test_tiny_ablation_end_to_end_and_rerun_reuses_it(tmp_path):
@@ -165,7 +168,7 @@ def test_tiny_ablation_from_the_start_evaluates_the_start_too(tmp_path):
     )
     text = ablate(cfg)
     assert "| Start (no training) |" in text and "| w.o. Multi-Agent |" in text
-    assert f"from `{START}`" in text
+    assert f"from `{START}`" in text and "Budget: 1 iteration of training per run" in text
     saved = json.loads((tmp_path / "ablation.json").read_text())
     assert list(saved["table"]) == ["start", "no_multi_agent"]
     # One iteration in the critics' warm-up moves no actor: the single agent acts as the start.

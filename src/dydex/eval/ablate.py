@@ -313,8 +313,11 @@ def ablation_markdown(table: dict[str, dict[str, float]], cfg: AblateConfig | No
         cells = []
         for objects in ("train", "unseen"):
             p, n = row[f"{objects}_success_rate"], row.get(f"{objects}_episodes", 0)
-            error = f" ± {100 * np.sqrt(p * (1 - p) / n):.1f}" if n else ""
-            cells += [f"{100 * row[f'{objects}_hit_rate']:.1f}%", f"{100 * p:.1f}{error}%"]
+            if n and 0.0 < p < 1.0:
+                rate = f"{100 * p:.1f} ± {100 * np.sqrt(p * (1 - p) / n):.1f}%"
+            else:  # no error to quote at 0 or 1: the count says how sure
+                rate = f"{100 * p:.1f}%" + (f" ({round(p * n)} of {n})" if n else "")
+            cells += [f"{100 * row[f'{objects}_hit_rate']:.1f}%", rate]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {row['seeds']} |")
     if cfg is not None:
         start = (
@@ -324,11 +327,15 @@ def ablation_markdown(table: dict[str, dict[str, float]], cfg: AblateConfig | No
             if cfg.init_from is not None
             else "every variant from scratch"
         )
+        budget = f"{cfg.budget_s:g} s of training per run (iteration cap {cfg.iterations})"
+        if cfg.budget_s == 0:
+            budget = f"{cfg.iterations} iteration{'s' * (cfg.iterations != 1)} of training per run"
         lines += [
             "",
-            f"Budget: {cfg.budget_s:g} s of training per run (iteration cap {cfg.iterations}), profile "
+            f"Budget: {budget}, profile "
             f"`{cfg.profile}`, seeds {cfg.seeds}, {start}; evaluation {cfg.eval_episodes} episodes per "
-            "object, domain randomisation on.",
+            "object, domain randomisation on; ± is the evaluation's binomial standard error (the spread "
+            "over training seeds is not in it: more seeds measure that).",
         ]
     return "\n".join(lines)
 
