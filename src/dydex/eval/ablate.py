@@ -240,7 +240,7 @@ def ablate(cfg: AblateConfig) -> str:
     results: dict[str, list[dict]] = {}
 
     def scores(run_dir: Path, seed: int) -> dict:
-        out = {}
+        rates = {}
         for objects in ("train", "unseen"):
             path = run_dir / f"eval_{objects}" / "eval.json"
             if not path.exists():
@@ -255,8 +255,8 @@ def ablate(cfg: AblateConfig) -> str:
                         out=path.parent,
                     )
                 )
-            out[objects] = json.loads(path.read_text())["table"]["average"]
-        return out
+            rates[objects] = json.loads(path.read_text())["table"]["average"]
+        return rates
 
     for seed in cfg.seeds if cfg.init_from is not None else ():
         # The start itself, evaluated as the variants are (its evaluation lives under OUT/start__sSEED).

@@ -91,8 +91,8 @@ class MAPPOConfig:
     divided by 1.5 and the actor stops for the rollout (the critic goes on); under half of it the
     rate is multiplied by 1.5, never above `lr` nor under `actor_lr_min` (rsl_rl's "adaptive"
     schedule, with the step checked after it is taken). Adam's step is the same size whatever the
-    gradient's scale, so at a warm start's sigma of 0.01 eight steps at 1e-4 moved the pair's
-    policy by a KL of 60-110 nats in one iteration (docs/results.md, Ablations)."""
+    gradient's scale, so at a warm start's sigma of 0.01 eight steps at 1e-4 moved a distilled
+    pair's actors by a KL of 10-390 nats in one iteration (docs/results.md, Ablations)."""
     actor_lr_min: float = 1e-8
     """The smallest learning rate `desired_kl` brings the actor's to."""
     freeze_warm_norm: bool = True

@@ -3,7 +3,8 @@
 CTDE: each agent's actor sees its own observation, each agent's critic the global state. The
 update follows the details that decide MAPPO's results (Yu et al. 2022): value normalisation
 (critics regress normalised returns), advantage normalisation per minibatch, clipped value loss,
-gradient-norm clipping, several epochs of shuffled minibatches over one rollout.
+gradient-norm clipping, several epochs of shuffled minibatches over one rollout (one agent's
+step: `rl.ppo`).
 """
 
 from __future__ import annotations
