@@ -34,7 +34,6 @@ import csv
 import dataclasses
 import io
 import json
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -239,14 +238,14 @@ def ablate(cfg: AblateConfig) -> str:
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
 
-    def scores(run_dir: Path, seed: int) -> dict:
+    def scores(checkpoint: Path, run_dir: Path, seed: int) -> dict:
         rates = {}
         for objects in ("train", "unseen"):
             path = run_dir / f"eval_{objects}" / "eval.json"
             if not path.exists():
                 evaluate(
                     EvalConfig(
-                        checkpoint=run_dir,
+                        checkpoint=checkpoint,
                         objects=objects,
                         episodes=cfg.eval_episodes,
                         envs_per_object=cfg.eval_envs_per_object,
@@ -260,19 +259,16 @@ def ablate(cfg: AblateConfig) -> str:
 
     for seed in cfg.seeds if cfg.init_from is not None else ():
         # The start itself, evaluated as the variants are (its evaluation lives under OUT/start__sSEED).
-        start = out / f"start__s{seed}"
-        start.mkdir(exist_ok=True)
-        for name in ("checkpoint.pt", "config.json"):
-            if not (start / name).exists():
-                shutil.copy(Path(cfg.init_from).parent / name, start / name)
-        results.setdefault("start", []).append(scores(start, seed))
+        results.setdefault("start", []).append(
+            scores(Path(cfg.init_from).parent, out / f"start__s{seed}", seed)
+        )
     for name in variant_names(cfg):
         for seed in cfg.seeds:
             train_cfg = variant_config(cfg, name, seed)
             run_dir = out / train_cfg.run_name
             if not _finished(run_dir, cfg):
                 _train_one(train_cfg)
-            results.setdefault(name, []).append(scores(run_dir, seed))
+            results.setdefault(name, []).append(scores(run_dir, run_dir, seed))
     table = summarise_ablation(results)
     (out / "ablation.json").write_text(json.dumps({"config": to_jsonable(cfg), "table": table}, indent=2))
     (out / "ablation.csv").write_text(ablation_csv(table))

@@ -185,7 +185,7 @@ def mean_kl(ratio: torch.Tensor, reduce=None) -> float:
     """KL(pi_old || pi) estimated on actions drawn from pi_old, from their probability ratios
     r = pi / pi_old: mean((r - 1) - log r) (unbiased, never negative). `reduce`, if given, sums
     (total, count) across processes first. Shape: ratio (B,)."""
-    kl = torch.stack([((ratio - 1.0) - torch.log(ratio)).sum(), torch.tensor(float(ratio.numel()))])
+    kl = torch.stack([((ratio - 1.0) - torch.log(ratio)).sum(), ratio.new_tensor(float(ratio.numel()))])
     if reduce is not None:
         kl = reduce(kl)
     return float(kl[0] / kl[1])
