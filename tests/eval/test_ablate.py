@@ -74,6 +74,11 @@ def test_variants_from_the_committed_start():
     scratch = variant_config(cfg, "no_expert_init", 0)
     assert scratch.init_from is None and scratch.algo.lr == 3e-4 and scratch.algo.critic_warmup == 0
     assert scratch.algo.desired_kl == 0.0
+    # The anchor toward the start reaches every warm variant, never the one from scratch.
+    anchored = AblateConfig(seeds=[0], lambdas=[], budget_s=60, anchor_coef=0.5)
+    assert variant_config(anchored, "no_human_reg", 0).algo.anchor_coef == 0.5
+    assert variant_config(anchored, "no_expert_init", 0).algo.anchor_coef == 0.0
+    assert ours.algo.anchor_coef == 0.0
     assert variant_config(cfg, "open_loop", 0).init_from == START
 
 
@@ -88,7 +93,9 @@ def test_variants_from_the_committed_start():
         ({"eval_episodes": 0}, "AblateConfig.eval_episodes must be >= 1"),
         ({"eval_envs_per_object": 0}, "AblateConfig.eval_envs_per_object must be >= 1"),
         ({"init_from": "nowhere.pt"}, "AblateConfig.init_from: no such checkpoint file nowhere.pt"),
-        ({"warm_std": 0}, "warm_std and warm_lr must be > 0, critic_warmup and desired_kl"),
+        ({"warm_std": 0}, "warm_std and warm_lr must be > 0"),
+        ({"desired_kl": -0.1}, "AblateConfig.desired_kl must be >= 0"),
+        ({"anchor_coef": -1}, "AblateConfig.anchor_coef must be >= 0"),
     ],
 )
 def test_bad_config_names_the_field(kw, match):

@@ -90,6 +90,9 @@ class AblateConfig:
     desired_kl: float = 0.01
     """With `init_from`: the actors' trust region (`MAPPOConfig.desired_kl`; 0: a fixed rate, with
     which every variant lost the start's throws at its first actor update, docs/results.md)."""
+    anchor_coef: float = 0.0
+    """With `init_from`: the weight of KL(start || pi) on every actor that starts from the pair
+    (`MAPPOConfig.anchor_coef`: Eq. 13's term toward the start instead of pi*; 0: off)."""
     lambdas: list[float] = field(default_factory=lambda: [0.05, 0.5])
     """Extra lambda_reg values of the sweep (0 and 0.2 come from no_human_reg and ours)."""
     human_policy: Path = Path("checkpoints/human/policy.pt")
@@ -122,11 +125,13 @@ class AblateConfig:
                 raise ValueError(f"AblateConfig.init_from: no such checkpoint file {self.init_from}")
             if not (Path(self.init_from).parent / "config.json").is_file():
                 raise ValueError(f"AblateConfig.init_from: no config.json beside {self.init_from}")
-        if not self.warm_std > 0 or not self.warm_lr > 0 or self.critic_warmup < 0 or self.desired_kl < 0:
+        if not self.warm_std > 0 or not self.warm_lr > 0:
             raise ValueError(
-                "AblateConfig: warm_std and warm_lr must be > 0, critic_warmup and desired_kl >= 0, got "
-                f"{self.warm_std}, {self.warm_lr}, {self.critic_warmup}, {self.desired_kl}"
+                f"AblateConfig: warm_std and warm_lr must be > 0, got {self.warm_std}, {self.warm_lr}"
             )
+        for name in ("critic_warmup", "desired_kl", "anchor_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"AblateConfig.{name} must be >= 0, got {getattr(self, name)}")
         for lam in self.lambdas:
             if not 0.0 <= lam <= 1.0:
                 raise ValueError(f"AblateConfig.lambdas must lie in [0, 1], got {lam}")
@@ -170,6 +175,7 @@ def variant_config(cfg: AblateConfig, name: str, seed: int):
                 critic_warmup=cfg.critic_warmup,
                 lr=cfg.warm_lr,
                 desired_kl=cfg.desired_kl,
+                anchor_coef=cfg.anchor_coef,
             )
     if name == "no_multi_agent":
         # One actor on both arms; from a pair, its actors side by side (their widths added).
