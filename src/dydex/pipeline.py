@@ -37,9 +37,12 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
                 and unseen objects
 
-The shipped policies are the catcher stage's pair (`checkpoints/mappo_cpu_geometric`) and its
-RGB student (`checkpoints/mappo_rgb`): priors of the same recipe on other seeds differ by up to
-15 points of success, and their mean action is better than any of them (docs/results.md).
+The shipped policies come from these stages: the geometric pair (`checkpoints/mappo_cpu_geometric`)
+is the mean of two runs of the catcher stage on the thrower of an earlier ensemble (`dydex merge
+--flatten`): one from that ensemble's catcher, one from the catcher of this recipe run from nothing
+(docs/results.md, studies 16 and 18); the RGB pair (`checkpoints/mappo_rgb`) is the rgb stage on an
+earlier geometric pair. Priors of the same recipe on other seeds differ by up to 15 points of
+success, and their mean action is better than any of them (docs/results.md).
 MAPPO from the prior lost its successes within a few hundred iterations in every run measured,
 so it is a stage to run, not a default.
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from dydex.checkpoints import load
 from dydex.demos.evaluate import make_env
 from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.envs.handover import AGENTS
@@ -308,11 +309,11 @@ def test_feature_input_noise_is_on_the_features_alone_and_reaches_the_fit(tmp_pa
 
 
 def test_a_student_starts_from_a_merged_pair_with_its_widths(tmp_path):
-    merged = "checkpoints/mappo_cpu_geometric/checkpoint.pt"  # `dydex merge`: catcher 2304 wide, thrower 256
+    merged = "checkpoints/mappo_cpu_geometric/checkpoint.pt"  # `dydex merge`: catcher 4608 wide, thrower 256
     cfg = _expert_cfg(tmp_path / "run", 1, agents=("catcher",), student_only=("thrower",), init_from=merged)
     d = ExpertDistiller(cfg)
-    start = torch.load(merged, weights_only=False)["agents"]
-    for a, width in (("catcher", 2304), ("thrower", 256)):
+    start = load(merged)["agents"]  # the inner layers' diagonal blocks, dense
+    for a, width in (("catcher", 4608), ("thrower", 256)):
         weights = d.student[a].state_dict()
         assert weights["actor.net.0.weight"].shape[0] == width
         for k, v in weights.items():

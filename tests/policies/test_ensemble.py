@@ -176,11 +176,12 @@ def test_merged_checkpoint_acts_as_its_members_mean_in_the_env(tmp_path):
 
 
 def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
-    # The committed pair is a merge of three catchers with one thrower kept.
+    # The committed pair is a merge of six catchers with one thrower kept.
     runs = split(SplitConfig(checkpoint=GEOMETRIC, out=tmp_path / "split"))
     committed = run_config(GEOMETRIC)
     widths = committed["merge"]["member_hidden"]
-    assert runs == [tmp_path / "split" / f"member{k}" for k in (1, 2, 3)]
+    n = len(committed["merge"]["members"])
+    assert n == 6 and runs == [tmp_path / "split" / f"member{k}" for k in range(1, n + 1)]
     capsys.readouterr()
     cli.main(["split", "--checkpoint", str(GEOMETRIC), "--out", str(tmp_path / "split")])
     assert capsys.readouterr().out.splitlines()[1:] == list(map(str, runs))  # after its JSON line
@@ -223,13 +224,13 @@ def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
         obs, *_ = env.step(a)
     env.close()
     # A merge's catcher beside one thrower: the pair keeps the merge's record and stores its blocks,
-    # so that `merge --flatten` weighs its three members as three and `split` splits it.
+    # so that `merge --flatten` weighs its n members as n and `split` splits it.
     cli.main(["pair", "--thrower", str(runs[0]), "--catcher", str(GEOMETRIC), "--out", str(tmp_path / "am")])
     record = run_config(tmp_path / "am")["merge"]
-    assert record["kept"] == ["thrower"] and len(record["members"]) == 3
+    assert record["kept"] == ["thrower"] and len(record["members"]) == n
     assert record["member_hidden"] == {"thrower": widths["thrower"], "catcher": widths["catcher"]}
     raw = torch.load(tmp_path / "am" / "checkpoint.pt", weights_only=False)["agents"]["catcher"]
-    assert raw["actor.net.2.weight_blocks"].shape == (3, widths["catcher"][1], widths["catcher"][0])
+    assert raw["actor.net.2.weight_blocks"].shape == (n, widths["catcher"][1], widths["catcher"][0])
     cli.main(
         [
             "merge",
@@ -238,18 +239,18 @@ def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
             str(GEOMETRIC),
             str(tmp_path / "am"),
             "--out",
-            str(tmp_path / "six"),
+            str(tmp_path / "twice"),
         ]
     )
-    assert len(run_config(tmp_path / "six")["merge"]["members"]) == 6
-    assert len(split(SplitConfig(checkpoint=tmp_path / "am", out=tmp_path / "am_split"))) == 3
+    assert len(run_config(tmp_path / "twice")["merge"]["members"]) == 2 * n
+    assert len(split(SplitConfig(checkpoint=tmp_path / "am", out=tmp_path / "am_split"))) == n
     env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=2)
     obs = env.reset(seed=2)
-    six = PolicyPair(tmp_path / "six", env)
+    twice = PolicyPair(tmp_path / "twice", env)
     for _ in range(5):
         m = merged.act(env, obs)[0]
-        # The same three members twice: their mean is the committed merge's catcher.
-        np.testing.assert_allclose(six.act(env, obs)[0]["catcher"], m["catcher"], atol=1e-5)
+        # The same n members twice: their mean is the committed merge's catcher.
+        np.testing.assert_allclose(twice.act(env, obs)[0]["catcher"], m["catcher"], atol=1e-5)
         obs, *_ = env.step(m)
     env.close()
     other = run_config(runs[0])
