@@ -133,6 +133,10 @@ def test_table_is_the_mean_over_seeds():
     # At 0 (or 1) there is no standard error to quote; the count is.
     table["ours"]["unseen_success_rate"] = 0.0
     assert "| 50.0% | 0.0% (0 of 200) | 2 |" in ablation_markdown(table)
+    # The budget line names the anchor toward the start where there is one.
+    anchored = ablation_markdown(table, AblateConfig(seeds=[0], lambdas=[], budget_s=60, anchor_coef=0.5))
+    assert "critics alone for 20 iterations, anchored to it with weight 0.5)" in anchored
+    assert "anchored" not in ablation_markdown(table, AblateConfig(seeds=[0], lambdas=[], budget_s=60))
 
 
 def test_tiny_ablation_end_to_end_and_rerun_reuses_it(tmp_path):

@@ -322,10 +322,11 @@ def ablation_markdown(table: dict[str, dict[str, float]], cfg: AblateConfig | No
             cells += [f"{100 * row[f'{objects}_hit_rate']:.1f}%", rate]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {row['seeds']} |")
     if cfg is not None:
+        anchor = f", anchored to it with weight {cfg.anchor_coef:g}" if cfg.anchor_coef else ""
         start = (
             f"every variant but w.o. Expert Init from `{cfg.init_from}` (sigma {cfg.warm_std:g}, lr "
             f"{cfg.warm_lr:g}, desired KL {cfg.desired_kl:g}, critics alone for {cfg.critic_warmup} "
-            "iterations)"
+            f"iterations{anchor})"
             if cfg.init_from is not None
             else "every variant from scratch"
         )
