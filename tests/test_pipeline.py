@@ -174,6 +174,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     assert run.algo.human_policy == tmp_path / "pi_star" / "policy.pt" and run.algo.lambda_reg == 0.2
     assert run.algo.critic_warmup == 1 and run.env.action_filter == (1.0, 0.35)
     assert run.algo.desired_kl == 0.01  # the actors' trust region
+    assert run.algo.anchor_coef == 1.0  # and their anchor to the prior
     assert mappo_config(cfg, tmp_path / "mappo").env.num_envs == 4
     record = json.loads((tmp_path / "pipeline.json").read_text())
     assert set(record) == set(stages) and all(v["seconds"] > 0 for v in record.values())
@@ -204,6 +205,8 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, rgb_chain_seeds=(-1,))
     with pytest.raises(ValueError, match=r"PipelineConfig.mappo_desired_kl must be >= 0, got -0.1"):
         PipelineConfig(out=tmp_path, mappo_desired_kl=-0.1)
+    with pytest.raises(ValueError, match=r"PipelineConfig.mappo_anchor_coef must be >= 0, got -1"):
+        PipelineConfig(out=tmp_path, mappo_anchor_coef=-1)
     with pytest.raises(ValueError, match="PipelineConfig.rgb_chain_objects: unknown object name 'cubes'"):
         PipelineConfig(out=tmp_path, rgb_chain_objects="cubes")
     with pytest.raises(ValueError, match=r"PipelineConfig.catcher_polish_lr .* got \(1e-05, 0.0001\)"):

@@ -180,6 +180,7 @@ def mappo_config(cfg: PipelineConfig, out: Path):
         warm_start_std=cfg.mappo_init_std,
         lr=cfg.mappo_lr,
         desired_kl=cfg.mappo_desired_kl,
+        anchor_coef=cfg.mappo_anchor_coef,
     )
     env = warm_env(dataclasses.replace(base.env, num_envs=cfg.mappo_num_envs), cfg.out / "prior")
     return dataclasses.replace(

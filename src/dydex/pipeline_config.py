@@ -100,6 +100,11 @@ class PipelineConfig:
     """The actors' trust region in the MAPPO stage (`MAPPOConfig.desired_kl`; 0: a fixed rate).
     Measured (docs/results.md, Ablations): at a fixed 1e-4 every variant lost the start's throws
     at its first actor update."""
+    mappo_anchor_coef: float = 1.0
+    """Weight of KL(prior || pi) on both actors in the MAPPO stage (`MAPPOConfig.anchor_coef`: Eq.
+    13's term toward the start; 0: off). Measured (docs/results.md, Ablations: two training seeds
+    from `checkpoints/ablation_start`): with it the paper's method kept its start (95.9 / 88.4 %
+    against 95.8 / 86.5 %, the mean of the seeds), without it fell to 35.4 / 33.7 %."""
     mappo_lr: float = 1e-4
     """MAPPO's learning rate (the paper's; the cpu profile's 3e-4 is for a start from scratch)."""
     mappo_num_envs: int = 64
@@ -184,8 +189,9 @@ class PipelineConfig:
             raise ValueError(f"PipelineConfig.stages must be among {STAGES}, got {unknown}")
         if self.seed < 0:
             raise ValueError(f"PipelineConfig.seed must be >= 0, got {self.seed}")
-        if self.mappo_desired_kl < 0:
-            raise ValueError(f"PipelineConfig.mappo_desired_kl must be >= 0, got {self.mappo_desired_kl}")
+        for name in ("mappo_desired_kl", "mappo_anchor_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"PipelineConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.mappo_time_budget_s <= 0:
             raise ValueError(
                 f"PipelineConfig.mappo_time_budget_s must be > 0 s, got {self.mappo_time_budget_s}"
