@@ -43,8 +43,10 @@ is the mean of two runs of the catcher stage on the thrower of an earlier ensemb
 (docs/results.md, studies 16 and 18); the RGB pair (`checkpoints/mappo_rgb`) is the rgb stage on an
 earlier geometric pair. Priors of the same recipe on other seeds differ by up to 15 points of
 success, and their mean action is better than any of them (docs/results.md).
-MAPPO from the prior lost its successes within a few hundred iterations in every run measured,
-so it is a stage to run, not a default.
+MAPPO from the prior lost its successes within a few hundred iterations in every run measured
+without the anchor to its start; anchored (`mappo_anchor_coef`), MAPPO from a distilled pair kept
+that pair and did not improve on it (docs/results.md, Ablations), so it is a stage to run, not a
+default.
 
 A stage whose `DONE` file exists is skipped; one that was stopped continues where it stopped (each
 command is resumable). `OUT/pipeline.json` records each stage's wall-clock, summed over sessions.

@@ -75,10 +75,12 @@ def test_variants_from_the_committed_start():
     assert scratch.init_from is None and scratch.algo.lr == 3e-4 and scratch.algo.critic_warmup == 0
     assert scratch.algo.desired_kl == 0.0
     # The anchor toward the start reaches every warm variant, never the one from scratch.
+    assert ours.algo.anchor_coef == 1.0 and scratch.algo.anchor_coef == 0.0
     anchored = AblateConfig(seeds=[0], lambdas=[], budget_s=60, anchor_coef=0.5)
     assert variant_config(anchored, "no_human_reg", 0).algo.anchor_coef == 0.5
     assert variant_config(anchored, "no_expert_init", 0).algo.anchor_coef == 0.0
-    assert ours.algo.anchor_coef == 0.0
+    free = AblateConfig(seeds=[0], lambdas=[], budget_s=60, anchor_coef=0)
+    assert variant_config(free, "ours", 0).algo.anchor_coef == 0.0
     assert variant_config(cfg, "open_loop", 0).init_from == START
 
 
@@ -136,7 +138,8 @@ def test_table_is_the_mean_over_seeds():
     # The budget line names the anchor toward the start where there is one.
     anchored = ablation_markdown(table, AblateConfig(seeds=[0], lambdas=[], budget_s=60, anchor_coef=0.5))
     assert "critics alone for 20 iterations, anchored to it with weight 0.5)" in anchored
-    assert "anchored" not in ablation_markdown(table, AblateConfig(seeds=[0], lambdas=[], budget_s=60))
+    free = AblateConfig(seeds=[0], lambdas=[], budget_s=60, anchor_coef=0)
+    assert "anchored" not in ablation_markdown(table, free)
 
 
 def test_tiny_ablation_end_to_end_and_rerun_reuses_it(tmp_path):

@@ -90,9 +90,11 @@ class AblateConfig:
     desired_kl: float = 0.01
     """With `init_from`: the actors' trust region (`MAPPOConfig.desired_kl`; 0: a fixed rate, with
     which every variant lost the start's throws at its first actor update, docs/results.md)."""
-    anchor_coef: float = 0.0
+    anchor_coef: float = 1.0
     """With `init_from`: the weight of KL(start || pi) on every actor that starts from the pair
-    (`MAPPOConfig.anchor_coef`: Eq. 13's term toward the start instead of pi*; 0: off)."""
+    (`MAPPOConfig.anchor_coef`: Eq. 13's term toward the start instead of pi*; 0: off, with which
+    every variant lost 8-96 points of the start in 250 iterations; with 1 the paper's method kept
+    it over two training seeds, docs/results.md)."""
     lambdas: list[float] = field(default_factory=lambda: [0.05, 0.5])
     """Extra lambda_reg values of the sweep (0 and 0.2 come from no_human_reg and ours)."""
     human_policy: Path = Path("checkpoints/human/policy.pt")
