@@ -363,3 +363,35 @@ def test_human_likeness_hooks_give_the_throw_figures_of_the_recorded_episode():
     assert episode.extras["human"]["jerk_rms"] == pytest.approx(jerk_rms(q[: max(window, 1)], env.step_dt))
     assert episode.extras["human"]["apex"] > 0  # a thrown cube rises after its release
     assert mean_human_likeness([episode]) == episode.extras["human"]
+
+
+def test_catch_weight_weighs_the_catchers_samples_from_the_throw_to_the_window_after_contact(tmp_path):
+    from dydex.experts.catcher import BRAKE, INTERCEPT
+
+    d = ExpertDistiller(_expert_cfg(tmp_path / "w", 1, catch_weight=4.0, catch_window=0.1))
+    assert ExpertDistiller(_expert_cfg(tmp_path / "plain", 1)).sample_weights() is None
+    d.start_round()
+    c, seen = d.pair.catcher, set()
+    for _ in range(150):  # past the throw, the catch and the window after it
+        labels = d.labels()
+        w = d.sample_weights()
+        since = (d.env.episode_length - c.brake_start) * d.env.step_dt
+        catching = (c.phase == INTERCEPT) | ((c.phase == BRAKE) & (since < 0.1))
+        np.testing.assert_array_equal(w["catcher"], np.where(catching, 4.0, 1.0))
+        assert set(w) == {"catcher"}  # the thrower's samples weigh 1
+        seen |= set(np.unique(w["catcher"]).tolist())
+        d.env.step(d.teacher_actions(labels))
+    assert seen == {1.0, 4.0}
+    with pytest.raises(ValueError, match="ExpertDistillConfig.catch_weight must be > 0"):
+        _expert_cfg(tmp_path, 1, catch_weight=0.0)
+
+
+def test_a_dataset_written_without_sample_weights_resumes_with_weights_of_one(tmp_path):
+    distill_experts(_expert_cfg(tmp_path, 1))
+    data = dict(np.load(tmp_path / "dataset.npz"))
+    np.testing.assert_array_equal(data["catcher_weight"], np.ones(24, np.float32))  # 12 steps x 2 envs
+    np.savez(tmp_path / "dataset.npz", **{k: v for k, v in data.items() if not k.endswith("_weight")})
+    distill_experts(_expert_cfg(tmp_path, 2))
+    resumed = np.load(tmp_path / "dataset.npz")
+    np.testing.assert_array_equal(resumed["thrower_weight"], np.ones(48, np.float32))
+    np.testing.assert_array_equal(resumed["catcher_obs"][:24], data["catcher_obs"])

@@ -209,3 +209,14 @@ def test_a_student_init_starts_the_student_with_its_own_widths_and_normalisers(t
         Distiller(DistillConfig(**{**cfg.__dict__, "out": tmp_path / "other", "student_init": rgb}))
     with pytest.raises(ValueError, match="DistillConfig.student_init: no such checkpoint"):
         DistillConfig(student_init=tmp_path / "missing")
+
+
+def test_imitation_loss_weighs_each_samples_squared_error():
+    from dydex.rl.distill import imitation_loss
+
+    pred = torch.tensor([[1.0, 3.0], [0.0, 0.0]])
+    label = torch.tensor([[0.0, 1.0], [0.0, 2.0]])
+    # per-sample mean squared errors: (1 + 4) / 2 = 2.5 and (0 + 4) / 2 = 2
+    assert imitation_loss(pred, label).item() == pytest.approx(2.25)
+    assert imitation_loss(pred, label, torch.tensor([3.0, 1.0])).item() == pytest.approx((3 * 2.5 + 2) / 4)
+    assert imitation_loss(pred, label, torch.ones(2)).item() == pytest.approx(2.25)

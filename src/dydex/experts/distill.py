@@ -38,7 +38,7 @@ from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.envs.layout import check_agents
 from dydex.envs.privileged import PrivilegedState
-from dydex.experts.catcher import ScriptedCatcherConfig
+from dydex.experts.catcher import BRAKE, INTERCEPT, ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
 from dydex.rl.config import MAPPOConfig, TrainConfig
 from dydex.rl.distill import DAgger
@@ -127,6 +127,12 @@ class ExpertDistillConfig:
     fitting, drawn afresh for every minibatch (the labels stay clean; 0: none): teaches a student that
     f is as unreliable as it is. Measured for the thrower, 0.05: 84.3 / 78.0 % against 85.6 / 83.8 %
     without (docs/results.md), so the default is 0."""
+    catch_weight: float = 1.0
+    """Weight in the fit of the catcher's samples from the throw (the privileged catcher's
+    intercept) to `catch_window` after its first contact, against 1 for the rest of the episode
+    (the wait before the throw and the hold after it, most of the samples): 1 is the plain MSE."""
+    catch_window: float = 0.3
+    """Seconds after the privileged catcher's first contact that `catch_weight` still applies."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
     student_only: tuple[str, ...] = ()
@@ -184,6 +190,9 @@ class ExpertDistillConfig:
             )
         if not self.init_std > 0:
             raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
+        for name in ("catch_weight", "catch_window"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ExpertDistillConfig.{name} must be > 0, got {getattr(self, name)}")
 
     def env_config(self) -> EnvConfig:
         """The distillation env (also the env recorded in the student's config.json)."""
@@ -281,6 +290,14 @@ class ExpertDistiller(DAgger):
 
     def teacher_actions(self, labels: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {"thrower": self._executed, "catcher": labels["catcher"]}
+
+    def sample_weights(self) -> dict[str, np.ndarray] | None:
+        if self.cfg.catch_weight == 1.0:
+            return None
+        c = self.pair.catcher
+        since = (self.env.episode_length - c.brake_start) * self.env.step_dt
+        catching = (c.phase == INTERCEPT) | ((c.phase == BRAKE) & (since < self.cfg.catch_window))
+        return {"catcher": np.where(catching, self.cfg.catch_weight, 1.0)}
 
 
 def distill_experts(cfg: ExpertDistillConfig) -> Path:

@@ -125,6 +125,14 @@ def round_schedule(optimizer: torch.optim.Optimizer, lr: float, lr_final: float,
     return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps - 1, 1), eta_min=lr_final)
 
 
+def imitation_loss(pred: torch.Tensor, label: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+    """MSE between actions and labels, each sample's mean squared error weighted by `w` (normalised
+    by their sum) where one is given. Shapes: (n, d), (n, d), (n,) -> ()."""
+    if w is None:
+        return torch.mean((pred - label) ** 2)
+    return torch.sum(w * torch.mean((pred - label) ** 2, dim=1)) / torch.sum(w)
+
+
 class DAgger:
     """Rounds of DAgger into a student actor pair: roll out, label, aggregate, fit, save.
 
@@ -145,7 +153,7 @@ class DAgger:
         self.cfg = cfg
         self.rng = np.random.default_rng(cfg.seed)
         self.generator = torch.Generator().manual_seed(cfg.seed)
-        self.data: dict[str, list[np.ndarray]] = {f"{a}_{k}": [] for a in AGENTS for k in ("obs", "label")}
+        self.data = {f"{a}_{k}": [] for a in AGENTS for k in ("obs", "label", "weight")}
         self.round = 0
         self.elapsed = 0.0
         self.out = Path(cfg.out)
@@ -162,6 +170,10 @@ class DAgger:
     def input_noise(self, agent: str) -> torch.Tensor | None:
         """Per observation entry, the std of Gaussian noise added to `agent`'s student inputs in every
         minibatch (fresh draws; the labels stay clean), or None (default: none)."""
+        return None
+
+    def sample_weights(self) -> dict[str, np.ndarray] | None:
+        """Per agent, the fit's weights of the samples `labels()` just labelled, (num_envs,); None: 1."""
         return None
 
     def start_round(self) -> None:
@@ -185,6 +197,7 @@ class DAgger:
         for _ in range(self.cfg.steps_per_round):
             own = env.last_obs
             labels = self.labels()
+            weights = self.sample_weights() or {}
             teacher = self.teacher_actions(labels)
             actions = {}
             with torch.no_grad():
@@ -192,6 +205,7 @@ class DAgger:
                     mine = self.student[a].actor(torch.as_tensor(own[a], dtype=torch.float32)).numpy()
                     self.data[f"{a}_obs"].append(own[a].astype(np.float32))
                     self.data[f"{a}_label"].append(labels[a].astype(np.float32))
+                    self.data[f"{a}_weight"].append(weights.get(a, np.ones(env.num_envs)).astype(np.float32))
                     teacher_acts = (follow[a][:, None] | (a not in learners)) & (a not in student_only)
                     teacher_acts = self.teacher_acts(a, teacher_acts)
                     actions[a] = np.where(teacher_acts, teacher[a], mine).astype(np.float64)
@@ -224,12 +238,15 @@ class DAgger:
         return mask
 
     def fit(self) -> dict[str, float]:
-        """Epochs of MSE between the student's mean and the teacher's labels, per agent."""
+        """Epochs of MSE between the student's mean and the teacher's labels, per agent; each
+        sample's squared error weighted by its `sample_weights` where they are not all 1."""
         losses = {}
         lr_final = getattr(self.cfg, "lr_final", None)
         for a in getattr(self.cfg, "agents", AGENTS):
             obs = torch.as_tensor(np.concatenate(self.data[f"{a}_obs"]))
             label = torch.as_tensor(np.concatenate(self.data[f"{a}_label"]))
+            weight = torch.as_tensor(np.concatenate(self.data[f"{a}_weight"]))
+            weighted = bool((weight != 1.0).any())
             actor = self.student[a].actor
             if self.round == 0 and not getattr(self, "keep_norm", False):
                 # The student's observations are distributed differently from the teacher's.
@@ -251,7 +268,7 @@ class DAgger:
                     x = obs[idx]
                     if noise is not None:
                         x = x + torch.randn(x.shape, generator=self.generator) * noise
-                    loss = torch.mean((actor(x) - label[idx]) ** 2)
+                    loss = imitation_loss(actor(x), label[idx], weight[idx] if weighted else None)
                     optimizer.zero_grad()
                     loss.backward()
                     optimizer.step()
@@ -336,7 +353,8 @@ class DAgger:
                 "run directory (committed checkpoints keep the networks, not the aggregated labels)"
             )
         data = np.load(self.out / "dataset.npz")
-        self.data = {k: [data[k]] for k in self.data}
+        ones = {f"{a}_weight": np.ones(len(data[f"{a}_obs"]), np.float32) for a in AGENTS}  # older datasets
+        self.data = {k: [data[k] if k in data else ones[k]] for k in self.data}
 
 
 class Distiller(DAgger):
