@@ -130,3 +130,22 @@ def test_action_noise_is_the_envs_and_reaches_the_commands():
     # stationary spread is 0.05 sqrt(w / (2 - w)), scaled by the arm's control range.
     expected = 0.05 * np.sqrt(w / (2.0 - w)) * idx.ctrl_hi[idx.arm]
     np.testing.assert_allclose(ctrl.std(axis=0).mean(axis=0), expected, rtol=0.15)
+
+
+def test_expert_phase_picks_the_catchers_intercept_brake_window_and_hold():
+    from types import SimpleNamespace
+
+    from dydex.experts.catcher import BRAKE, INTERCEPT, READY
+    from dydex.experts.mix import _in_phase
+
+    catcher = SimpleNamespace(
+        phase=np.array([READY, INTERCEPT, BRAKE, BRAKE]), brake_start=np.array([0, 0, 10, 10]), dt=1 / 60
+    )
+    experts, state = SimpleNamespace(catcher=catcher), SimpleNamespace(episode_step=np.array([5, 5, 21, 22]))
+    # BRAKE_WINDOW 0.2 s is 12 steps of 1/60 s: 11 steps after the contact still brakes, 12 holds.
+    np.testing.assert_array_equal(_in_phase(experts, state, "intercept"), [False, True, False, False])
+    np.testing.assert_array_equal(_in_phase(experts, state, "brake"), [False, False, True, False])
+    np.testing.assert_array_equal(_in_phase(experts, state, "hold"), [False, False, False, True])
+    assert _in_phase(experts, state, "all") == slice(None)
+    with pytest.raises(ValueError, match="MixConfig.expert_phase must be one of"):
+        MixConfig(expert_phase="throw")

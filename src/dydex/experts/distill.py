@@ -130,7 +130,9 @@ class ExpertDistillConfig:
     catch_weight: float = 1.0
     """Weight in the fit of the catcher's samples from the throw (the privileged catcher's
     intercept) to `catch_window` after its first contact, against 1 for the rest of the episode
-    (the wait before the throw and the hold after it, most of the samples): 1 is the plain MSE."""
+    (the wait before the throw and the hold after it, most of the samples): 1 is the plain MSE.
+    Measured (docs/results.md, study 20): 4 on an rgb-mode catcher pass, the pass alone beside the
+    privileged thrower 96.1 / 94.7 % (seeds 11 / 12) against 96.1 / 94.0 % without it."""
     catch_window: float = 0.3
     """Seconds after the privileged catcher's first contact that `catch_weight` still applies."""
     init_from: Path | None = None

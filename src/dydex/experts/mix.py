@@ -5,7 +5,8 @@
 Which agent loses the pair's handovers, and to what: each agent acts as its student (the
 checkpoint's actor, its mean action) or as its privileged expert (`ExpertPair`, which reads the
 true state); `expert_actions` hands one part of a student's action to its expert ("catcher.arm":
-the expert's arm with the student's hand); `off` fixes randomisation terms at their nominal values
+the expert's arm with the student's hand; `expert_phase` "intercept": only from the throw to the
+first contact); `off` fixes randomisation terms at their nominal values
 ("obs_noise", or a `RandomizationConfig` switch such as "joint_damping"); `noise_parts` puts the
 observation noise on some parts only. The env is the checkpoint's (`eval.evaluate.run_env_config`).
 Writes `out` (JSON) if given; the command prints one line.
@@ -26,11 +27,14 @@ from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.envs.layout import check_agents, layout_for
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import PolicyPair, run_env_config
-from dydex.experts.catcher import ScriptedCatcherConfig
+from dydex.experts.catcher import BRAKE, INTERCEPT, ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
 from dydex.serialize import to_jsonable
 
 ROLES = ("student", "expert")
+PHASES = ("all", "intercept", "brake", "hold")
+BRAKE_WINDOW = 0.2
+"""Seconds from the privileged catcher's first contact that `MixConfig.expert_phase` "brake" spans."""
 _SWITCHES = tuple(f.name for f in dataclasses.fields(RandomizationConfig) if f.type in (bool, "bool"))
 
 
@@ -52,6 +56,10 @@ class MixConfig:
     its actor's and theirs (an ensemble of students trained apart, e.g. on other seeds)."""
     expert_actions: tuple[str, ...] = ()
     """Parts of a student's action its expert gives instead ("agent.arm", "agent.hand")."""
+    expert_phase: str = "all"
+    """Where `expert_actions` hands the catcher's parts to its expert: every step ("all") or one
+    phase of the privileged catcher's catch only: "intercept" (from the throw to its first
+    contact), "brake" (the `BRAKE_WINDOW` after it) or "hold" (the rest of the episode)."""
     episodes: int = 216
     """Episodes (finished in order per env; rounded up to whole rounds of `num_envs`)."""
     num_envs: int = 36
@@ -88,6 +96,8 @@ class MixConfig:
             agent, _, piece = part.partition(".")
             if agent not in AGENTS or piece not in ("arm", "hand"):
                 raise ValueError(f"MixConfig.expert_actions: 'agent.arm' or 'agent.hand', got {part!r}")
+        if self.expert_phase not in PHASES:
+            raise ValueError(f"MixConfig.expert_phase must be one of {PHASES}, got {self.expert_phase!r}")
         for term in self.off:
             if term != "obs_noise" and term not in _SWITCHES:
                 raise ValueError(f"MixConfig.off: {term!r} is not 'obs_noise' or one of {_SWITCHES}")
@@ -171,7 +181,8 @@ def run_mix(
         for part in cfg.expert_actions:
             agent, _, piece = part.partition(".")
             sl = env.layout.action[agent][piece]
-            actions[agent][:, sl] = expert[agent][:, sl]
+            rows = _in_phase(experts, state, cfg.expert_phase) if agent == "catcher" else slice(None)
+            actions[agent][rows, sl] = expert[agent][rows, sl]
         obs, _, _, _, info = env.step(actions)
         counted = info["done"] & (finished < per_env)
         episodes += int(counted.sum())
@@ -192,6 +203,17 @@ def run_mix(
         Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
         Path(cfg.out).write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def _in_phase(experts: ExpertPair, state: PrivilegedState, phase: str) -> np.ndarray | slice:
+    """The envs in which the privileged catcher is in `phase` (`MixConfig.expert_phase`)."""
+    if phase == "all":
+        return slice(None)
+    c = experts.catcher
+    if phase == "intercept":
+        return c.phase == INTERCEPT
+    braking = state.episode_step - c.brake_start < round(BRAKE_WINDOW / c.dt)
+    return (c.phase == BRAKE) & (braking if phase == "brake" else ~braking)
 
 
 def mix(cfg: MixConfig) -> str:
