@@ -96,7 +96,10 @@ class ExpertDistillConfig:
     catcher_history: int = 1
     """EnvConfig.catcher_history of the distillation env (and of the checkpoint's env): frames of
     q_catch in the catcher's observation (1: the paper's Eq. 3). Measured with the scripted thrower
-    (docs/results.md): 4 frames did not help the catcher's student (78.2 % against 83.3 %)."""
+    (docs/results.md): with the privileged catcher before it arrived early (study 3), 4 frames did
+    not help its student (78.2 % against 83.3 %); with today's (study 20), catcher students
+    distilled from nothing caught 98.1 % with 4 frames against 94.8 % with 1 (two training seeds,
+    two evaluation seeds each)."""
     command_obs: tuple[str, ...] = ()
     """EnvConfig.command_obs of the distillation env (and of the checkpoint's env): the agents that
     observe their last filtered arm command."""
