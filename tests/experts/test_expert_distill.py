@@ -375,8 +375,8 @@ def test_catch_weight_weighs_the_catchers_samples_from_the_throw_to_the_window_a
     for _ in range(150):  # past the throw, the catch and the window after it
         labels = d.labels()
         w = d.sample_weights()
-        since = (d.env.episode_length - c.brake_start) * d.env.step_dt
-        catching = (c.phase == INTERCEPT) | ((c.phase == BRAKE) & (since < 0.1))
+        since = d.env.episode_length - c.brake_start
+        catching = (c.phase == INTERCEPT) | ((c.phase == BRAKE) & (since < 6))  # 0.1 s: 6 steps of 1/60 s
         np.testing.assert_array_equal(w["catcher"], np.where(catching, 4.0, 1.0))
         assert set(w) == {"catcher"}  # the thrower's samples weigh 1
         seen |= set(np.unique(w["catcher"]).tolist())

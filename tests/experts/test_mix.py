@@ -135,12 +135,13 @@ def test_action_noise_is_the_envs_and_reaches_the_commands():
 def test_expert_phase_picks_the_catchers_intercept_brake_window_and_hold():
     from types import SimpleNamespace
 
-    from dydex.experts.catcher import BRAKE, INTERCEPT, READY
+    from dydex.experts.catcher import BRAKE, INTERCEPT, READY, ScriptedCatcher
     from dydex.experts.mix import _in_phase
 
-    catcher = SimpleNamespace(
-        phase=np.array([READY, INTERCEPT, BRAKE, BRAKE]), brake_start=np.array([0, 0, 10, 10]), dt=1 / 60
-    )
+    catcher = ScriptedCatcher(HandoverEnv(EnvConfig(num_envs=4, objects="cube", num_threads=1), seed=0))
+    assert catcher.dt == pytest.approx(1 / 60)
+    catcher.phase[:] = [READY, INTERCEPT, BRAKE, BRAKE]
+    catcher.brake_start[:] = [0, 0, 10, 10]
     experts, state = SimpleNamespace(catcher=catcher), SimpleNamespace(episode_step=np.array([5, 5, 21, 22]))
     # BRAKE_WINDOW 0.2 s is 12 steps of 1/60 s: 11 steps after the contact still brakes, 12 holds.
     np.testing.assert_array_equal(_in_phase(experts, state, "intercept"), [False, True, False, False])
@@ -149,3 +150,5 @@ def test_expert_phase_picks_the_catchers_intercept_brake_window_and_hold():
     assert _in_phase(experts, state, "all") == slice(None)
     with pytest.raises(ValueError, match="MixConfig.expert_phase must be one of"):
         MixConfig(expert_phase="throw")
+    with pytest.raises(ValueError, match="phase must be 'intercept', 'brake' or 'hold', got 'throw'"):
+        catcher.in_phase(state.episode_step, "throw")

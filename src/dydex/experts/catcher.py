@@ -211,6 +211,17 @@ class ScriptedCatcher:
             jac[i, 3:] = self._jacr[:, self._dof]
         return pos, rot, jac
 
+    def in_phase(self, episode_step: np.ndarray, phase: str, window: float = 0.0) -> np.ndarray:
+        """Per env, whether the catch is in `phase`: "intercept" (from the throw to the first
+        contact), "brake" (the first `window` seconds after the first contact) or "hold" (after
+        them). `episode_step`: the steps of the state the last `act` read. Shape: (num_envs,)."""
+        if phase == "intercept":
+            return self.phase == INTERCEPT
+        if phase not in ("brake", "hold"):
+            raise ValueError(f"phase must be 'intercept', 'brake' or 'hold', got {phase!r}")
+        braking = episode_step - self.brake_start < round(window / self.dt)
+        return (self.phase == BRAKE) & (braking if phase == "brake" else ~braking)
+
     # ------------------------------------------------------------------ acting
 
     def act(self, state: PrivilegedState) -> np.ndarray:

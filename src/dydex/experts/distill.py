@@ -38,7 +38,7 @@ from dydex.envs.config import EnvConfig, RandomizationConfig
 from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.envs.layout import check_agents
 from dydex.envs.privileged import PrivilegedState
-from dydex.experts.catcher import BRAKE, INTERCEPT, ScriptedCatcherConfig
+from dydex.experts.catcher import ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
 from dydex.rl.config import MAPPOConfig, TrainConfig
 from dydex.rl.distill import DAgger
@@ -299,9 +299,8 @@ class ExpertDistiller(DAgger):
     def sample_weights(self) -> dict[str, np.ndarray] | None:
         if self.cfg.catch_weight == 1.0:
             return None
-        c = self.pair.catcher
-        since = (self.env.episode_length - c.brake_start) * self.env.step_dt
-        catching = (c.phase == INTERCEPT) | ((c.phase == BRAKE) & (since < self.cfg.catch_window))
+        c, step = self.pair.catcher, self.env.episode_length
+        catching = c.in_phase(step, "intercept") | c.in_phase(step, "brake", self.cfg.catch_window)
         return {"catcher": np.where(catching, self.cfg.catch_weight, 1.0)}
 
 

@@ -27,7 +27,7 @@ from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.envs.layout import check_agents, layout_for
 from dydex.envs.privileged import PrivilegedState
 from dydex.eval.evaluate import PolicyPair, run_env_config
-from dydex.experts.catcher import BRAKE, INTERCEPT, ScriptedCatcherConfig
+from dydex.experts.catcher import ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
 from dydex.serialize import to_jsonable
 
@@ -209,11 +209,7 @@ def _in_phase(experts: ExpertPair, state: PrivilegedState, phase: str) -> np.nda
     """The envs in which the privileged catcher is in `phase` (`MixConfig.expert_phase`)."""
     if phase == "all":
         return slice(None)
-    c = experts.catcher
-    if phase == "intercept":
-        return c.phase == INTERCEPT
-    braking = state.episode_step - c.brake_start < round(BRAKE_WINDOW / c.dt)
-    return (c.phase == BRAKE) & (braking if phase == "brake" else ~braking)
+    return experts.catcher.in_phase(state.episode_step, phase, BRAKE_WINDOW)
 
 
 def mix(cfg: MixConfig) -> str:
