@@ -58,9 +58,10 @@ from dydex.eval.view import ViewConfig, view
 from dydex.experts.distill import ExpertDistillConfig, distill_experts
 from dydex.experts.mix import MixConfig, mix
 from dydex.pipeline import PipelineConfig, pipeline
-from dydex.policies.ensemble import MergeConfig, PairConfig, SplitConfig, merge, pair, split
+from dydex.policies.ensemble import MergeConfig, SplitConfig, merge, split
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.policies.human_dagger import BCDaggerConfig, dagger_bc
+from dydex.policies.pairing import PairConfig, pair
 from dydex.rl.distill import DistillConfig, distill
 from dydex.vision.figure import ThrowGridConfig, throw_grid
 from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, pretrain

@@ -17,15 +17,14 @@ from dydex.envs.handover import HandoverEnv
 from dydex.eval.evaluate import PolicyPair, run_config, run_env_config
 from dydex.policies.ensemble import (
     MergeConfig,
-    PairConfig,
     SplitConfig,
     flatten_agent,
     merge,
     merge_agent,
-    pair,
     split,
 )
 from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
+from dydex.policies.pairing import PairConfig, pair
 from dydex.rl.config import MAPPOConfig
 from dydex.rl.mappo import Agent, AgentSpec
 from dydex.serialize import from_jsonable
@@ -254,7 +253,7 @@ def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
         obs, *_ = env.step(m)
     env.close()
     other = run_config(runs[0])
-    other["env"]["catcher_history"] = 2
+    other["env"]["history"] = 4  # four frames of f in tau_f: not the thrower's env's
     (runs[0] / "config.json").write_text(json.dumps(other))
     with pytest.raises(ValueError, match=f"PairConfig.catcher: {runs[0]}/checkpoint.pt has observations"):
         pair(PairConfig(thrower=GEOMETRIC, catcher=runs[0], out=tmp_path / "bad"))

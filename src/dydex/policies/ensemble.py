@@ -30,11 +30,8 @@ one member further (`distill --init-from`, `experts distill --init-from`) and me
     dydex split --checkpoint checkpoints/mappo_cpu_geometric --out runs/split   # runs/split/member<k>
 
 Member k holds the kept agents as they are and member k of the others (`flatten_agent`); the
-members' mean action is the merged checkpoint's. `dydex pair` puts one checkpoint's thrower beside
-another's catcher (one observation layout), to train one agent on the other's behaviour; a merge's
-agent beside one network keeps the merge's record, so that `--flatten` and `split` read the pair:
-
-    dydex pair --thrower runs/thrower_pass --catcher runs/split/member1 --out runs/paired
+members' mean action is the merged checkpoint's; `dydex pair` (`policies.pairing`) puts one
+checkpoint's thrower beside another's catcher.
 """
 
 from __future__ import annotations
@@ -52,16 +49,16 @@ from dydex.serialize import write_json
 
 __all__ = [
     "MergeConfig",
-    "PairConfig",
     "SplitConfig",
     "flatten_agent",
+    "inner_layers",
     "member_count",
     "merge",
     "merge_agent",
     "merge_human",
-    "pair",
     "shared",
     "split",
+    "write_run",
 ]
 
 
@@ -281,7 +278,7 @@ def merge(cfg: MergeConfig) -> Path:
             members[a] += [b["agents"][a]] if k == 1 else flatten_agent(b["agents"][a], member_hidden[a], k)
     kept = [a for a, m in members.items() if shared(m)]
     agents = {
-        a: copy.deepcopy(m[0]) if a in kept else pack_blocks(merge_agent(m), _inner_layers(m[0]), len(m))
+        a: copy.deepcopy(m[0]) if a in kept else pack_blocks(merge_agent(m), inner_layers(m[0]), len(m))
         for a, m in members.items()
     }
     count = max(len(m) for m in members.values())
@@ -320,7 +317,7 @@ def member_count(config: dict, agent: str) -> int:
     return 1 if merged is None or agent in merged.get("kept", []) else len(merged["members"])
 
 
-def _inner_layers(state: dict) -> list[str]:
+def inner_layers(state: dict) -> list[str]:
     """The hidden-to-hidden layers of an agent's actor and critic (block-diagonal in a merge)."""
     return [layer for net in ("actor.net", "critic.net") for layer in _linear_keys(state, net)[1:-1]]
 
@@ -358,15 +355,15 @@ def split(cfg: SplitConfig) -> list[Path]:
     runs = [Path(cfg.out) / f"member{j + 1}" for j in range(k)]
     for j, run in enumerate(runs):
         agents = {a: states[j] for a, states in split_agents.items()}
-        _write_run(run, agents, config, member_hidden, hidden, f"member {j + 1} of {k} of {file}")
+        write_run(run, agents, config, member_hidden, hidden, f"member {j + 1} of {k} of {file}")
     print(json.dumps({"checkpoint": str(file), "members": [str(r) for r in runs], "kept": kept}))
     return runs
 
 
-def _write_run(
+def write_run(
     out: Path, agents: dict, config: dict, widths: dict, hidden, profile: str, merged: dict | None = None
 ) -> None:
-    """One run directory of `agents` (`split`'s members, `pair`): `config` with `merged` as its
+    """One run directory of `agents` (`split`'s members, `pairing.pair`): `config` with `merged` as its
     merge record (None: none), its networks `hidden` wide and the agents of other `widths` in
     `agent_hidden`."""
     config = copy.deepcopy({k: v for k, v in config.items() if k != "merge"})
@@ -378,66 +375,3 @@ def _write_run(
     out.mkdir(parents=True, exist_ok=True)
     atomic_save({"agents": agents, "algorithm": config["algo"]["algo"]}, out / "checkpoint.pt")
     write_json(out / "config.json", config)
-
-
-@dataclass
-class PairConfig:
-    """One checkpoint's thrower and another's catcher as one run (module doc)."""
-
-    thrower: Path = Path("checkpoints/mappo_cpu_geometric")
-    """The checkpoint (or run directory) whose thrower the pair acts with; its config.json (its
-    env) is the pair's."""
-    catcher: Path = Path("checkpoints/mappo_cpu_geometric")
-    """The checkpoint whose catcher the pair acts with: the same algorithm and observation layout."""
-    out: Path = Path("runs/paired")
-    """Output run directory: checkpoint.pt and config.json."""
-
-
-def pair(cfg: PairConfig) -> Path:
-    """Write the pair; return its run directory. A merge's agent comes as its merged network, its
-    inner layers stored as their blocks; where one agent is a merge's (of K members) and the other
-    one network, the pair keeps that merge's record with the other agent kept, so that `dydex
-    merge --flatten` weighs its K members as any other's and `dydex split` splits it."""
-    from dydex.checkpoints import load, require_keys
-    from dydex.envs.layout import layout_for
-    from dydex.eval.evaluate import checkpoint_file, network_sizes, run_config, run_env_config
-
-    files = {a: checkpoint_file(Path(getattr(cfg, a))) for a in ("thrower", "catcher")}
-    configs = {a: run_config(f) for a, f in files.items()}
-    for what, theirs, ours in (
-        ("algorithm", configs["catcher"]["algo"]["algo"], configs["thrower"]["algo"]["algo"]),
-        (
-            "observations",
-            layout_for(run_env_config(files["catcher"])).spans(),
-            layout_for(run_env_config(files["thrower"])).spans(),
-        ),
-    ):
-        if theirs != ours:
-            raise ValueError(
-                f"PairConfig.catcher: {files['catcher']} has {what} {theirs}, the thrower's {ours}"
-            )
-    counts = {a: member_count(configs[a], a) for a in files}
-    agents = {}
-    for a, f in files.items():
-        blob = load(f)
-        require_keys(blob, ("agents",), f)
-        state, k = blob["agents"][a], counts[a]
-        agents[a] = state if k == 1 else pack_blocks(state, _inner_layers(state), k)
-    sizes = {a: network_sizes(f) for a, f in files.items()}
-    widths = {a: sizes[a]["agent_hidden"].get(a, sizes[a]["hidden"]) for a in files}
-    merges = [a for a, k in counts.items() if k > 1]
-    record = None
-    if len(merges) == 1:
-        (a,) = merges
-        own = configs[a]["merge"]
-        member_hidden = {b: list(own["member_hidden"][a]) if b == a else list(widths[b]) for b in files}
-        record = {
-            "members": list(own["members"]),
-            "member_hidden": member_hidden,
-            "kept": [b for b in files if b != a],
-        }
-    out = Path(cfg.out)
-    profile = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
-    _write_run(out, agents, configs["thrower"], widths, widths["catcher"], profile, record)
-    print(json.dumps({"out": str(out), "thrower": str(files["thrower"]), "catcher": str(files["catcher"])}))
-    return out
