@@ -16,6 +16,7 @@ from dydex.pipeline import (
     member_runs,
     pipeline,
     prior_runs,
+    rgb_pair,
     rgb_runs,
     rgb_teachers,
 )
@@ -29,7 +30,7 @@ def _cfg(out) -> PipelineConfig:
     thrower = ScriptedThrowerConfig(rehearsals=1)
     return PipelineConfig(
         out=out,
-        stages=("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb"),
+        stages=("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "rgb_catcher"),
         pi_star=BCDaggerConfig(**small, thrower=thrower),
         prior=ExpertDistillConfig(**small, thrower=thrower),
         prior_seeds=2,
@@ -51,6 +52,7 @@ def _cfg(out) -> PipelineConfig:
             objects="cube", num_envs=2, rounds=1, steps_per_round=6, epochs=1, minibatch_size=8
         ),
         rgb_chain_objects="cube",
+        rgb_catcher_prior=ExpertDistillConfig(**small, thrower=thrower, agents=("catcher",)),
     )
 
 
@@ -64,7 +66,7 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     )
     cfg = _cfg(tmp_path)
     report = pipeline(cfg)
-    stages = ["pi_star", "prior", "ensemble", "catcher", "mappo", "rgb"]
+    stages = ["pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "rgb_catcher"]
     assert [line.split(":")[0] for line in report.splitlines()] == stages
     for stage in stages:
         assert (tmp_path / stage / "DONE").is_file()
@@ -167,6 +169,30 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     )
     assert rgb_runs(dataclasses.replace(cfg, rgb_polish_seeds=()), 1) == ([student], student, [], [chained])
     assert rgb_runs(cfg, 2)[1] == tmp_path / "rgb_students"
+    # The rgb_catcher stage: a catcher from nothing beside the privileged thrower, paired with the
+    # RGB pair's thrower, two rgb-mode passes from that pair on its throws, and their merge.
+    prior = json.loads((tmp_path / "rgb_catcher_prior" / "config.json").read_text())
+    assert prior["distill"]["agents"] == ["catcher"] and prior["distill"]["init_from"] is None
+    assert prior["env"]["feature_source"] == "geometric" and prior["env"]["action_filter"] == [1.0, 0.35]
+    paired = tmp_path / "rgb_catcher_pair"
+    rgb_thrower = torch.load(tmp_path / "rgb" / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+    paired_thrower = torch.load(paired / "checkpoint.pt", weights_only=False)["agents"]["thrower"]
+    assert all(torch.equal(rgb_thrower[k], paired_thrower[k]) for k in actor)
+    passes = [tmp_path / f"rgb_catcher_pass{k}" for k in (1, 2)]
+    runs = [json.loads((p / "config.json").read_text()) for p in passes]
+    assert [r["distill"]["init_from"] for r in runs] == [str(paired / "checkpoint.pt")] * 2
+    assert [(r["distill"]["seed"], r["distill"]["lr"], r["distill"]["objects"]) for r in runs] == [
+        (0, 1e-3, "cube"),
+        (1, 1e-3, "cube"),
+    ]
+    assert all(
+        r["distill"]["student_only"] == ["thrower"] and r["env"]["feature_source"] == "rgb" for r in runs
+    )
+    assert all(r["env"]["action_filter"] == [0.5, 0.35] for r in runs)
+    final = json.loads((tmp_path / "rgb_catcher" / "config.json").read_text())["merge"]
+    assert final["members"] == [str(p / "checkpoint.pt") for p in passes] and final["kept"] == ["thrower"]
+    assert rgb_pair(cfg) == "rgb_catcher" and rgb_pair(dataclasses.replace(cfg, stages=("eval",))) == "rgb"
+    assert rgb_pair(dataclasses.replace(cfg, rgb_pair="rgb")) == "rgb"
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
     # MAPPO started from the prior's actors, regularised toward this pipeline's pi*.
     run = load_run_config(tmp_path / "mappo")
@@ -203,6 +229,10 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, rgb_polish_seeds=(-2,))
     with pytest.raises(ValueError, match=r"PipelineConfig.rgb_chain_seeds must be seeds >= 0, got \(-1,\)"):
         PipelineConfig(out=tmp_path, rgb_chain_seeds=(-1,))
+    with pytest.raises(ValueError, match=r"PipelineConfig.rgb_catcher_seeds must be one or more seeds >= 0"):
+        PipelineConfig(out=tmp_path, rgb_catcher_seeds=())
+    with pytest.raises(ValueError, match="PipelineConfig.rgb_pair must be 'rgb' or 'rgb_catcher', got 'cat'"):
+        PipelineConfig(out=tmp_path, rgb_pair="cat")
     with pytest.raises(ValueError, match=r"PipelineConfig.mappo_desired_kl must be >= 0, got -0.1"):
         PipelineConfig(out=tmp_path, mappo_desired_kl=-0.1)
     with pytest.raises(ValueError, match=r"PipelineConfig.mappo_anchor_coef must be >= 0, got -1"):

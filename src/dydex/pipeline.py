@@ -34,8 +34,14 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 settings; OUT/rgb_polish<k>) and a pass from that one on the training objects
                 (`rgb_chain_seeds`, `rgb_chain_objects`; OUT/rgb_chain<k>), merged with it into
                 OUT/rgb
-    eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair, training
-                and unseen objects
+    rgb_catcher `dydex experts distill --agents catcher`: a catcher from nothing beside the
+                privileged thrower (OUT/rgb_catcher_prior), `dydex pair` of it with OUT/rgb's
+                thrower (OUT/rgb_catcher_pair), passes from that pair distilled from the privileged
+                catcher in rgb mode on the RGB thrower's throws (`rgb_catcher_seeds`, the catcher
+                stage's settings, `--objects train`; OUT/rgb_catcher_pass<k>), and their merge:
+                OUT/rgb_catcher, the RGB pair (`rgb_pair`); not a default stage yet
+    eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair (`rgb_pair`),
+                training and unseen objects
 
 The shipped policies come from these stages: the geometric pair (`checkpoints/mappo_cpu_geometric`)
 is the mean of two runs of the catcher stage on the thrower of an earlier ensemble (`dydex merge
@@ -157,7 +163,7 @@ def catcher_runs(cfg: PipelineConfig) -> tuple[list[Path], Path, list[Path]]:
     return passes, cfg.out / "catcher_passes" if n > 1 else passes[0], polish
 
 
-MEMBERS = {"catcher": "catcher_pass", "rgb": "rgb_student"}
+MEMBERS = {"catcher": "catcher_pass", "rgb": "rgb_student", "rgb_catcher": "rgb_catcher_pass"}
 """The stages whose output is a merge of several runs, and their runs' directory prefix."""
 
 
@@ -278,13 +284,47 @@ def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:
     return [(pick[m[0]], tuple(pick[k] for k in m[1:])) for m in cfg.rgb_students]
 
 
+def stage_rgb_catcher(cfg: PipelineConfig, out: Path) -> None:
+    from dydex.experts.distill import distill_experts
+    from dydex.policies.ensemble import MergeConfig, merge
+    from dydex.policies.pairing import PairConfig, pair
+
+    prior, paired = cfg.out / "rgb_catcher_prior", cfg.out / "rgb_catcher_pair"
+    distill_experts(dataclasses.replace(cfg.rgb_catcher_prior, out=prior, seed=cfg.seed))
+    if not (paired / "checkpoint.pt").is_file():
+        pair(PairConfig(thrower=cfg.out / "rgb", catcher=prior, out=paired))
+    runs = member_runs(cfg, "rgb_catcher", len(cfg.rgb_catcher_seeds))
+    for run, seed in zip(runs, cfg.rgb_catcher_seeds, strict=True):
+        distill_experts(
+            dataclasses.replace(
+                cfg.catcher,
+                feature_source="rgb",
+                objects=cfg.rgb_chain_objects,
+                catcher_history=cfg.rgb_catcher_prior.catcher_history,
+                student_only=("thrower",),
+                init_from=paired / "checkpoint.pt",
+                out=run,
+                seed=cfg.seed + seed,
+            )
+        )
+    if len(runs) > 1:
+        merge(MergeConfig(checkpoints=tuple(runs), out=out))
+
+
+def rgb_pair(cfg: PipelineConfig) -> str:
+    """The stage whose output is the RGB pair the eval stage measures (`PipelineConfig.rgb_pair`)."""
+    if cfg.rgb_pair is not None:
+        return cfg.rgb_pair
+    return "rgb_catcher" if "rgb_catcher" in cfg.stages else "rgb"
+
+
 def stage_eval(cfg: PipelineConfig, out: Path) -> None:
     from dydex.eval.evaluate import EvalConfig
     from dydex.eval.evaluate import run as run_eval
 
     runs = [
         ("geometric", cfg.out / cfg.geometric, cfg.eval_episodes),
-        ("rgb", cfg.out / "rgb", cfg.rgb_eval_episodes),
+        ("rgb", cfg.out / rgb_pair(cfg), cfg.rgb_eval_episodes),
     ]
     for name, checkpoint, episodes in runs:
         for objects in ("train", "unseen"):
@@ -311,6 +351,7 @@ RUNNERS = {
     "catcher": stage_catcher,
     "mappo": stage_mappo,
     "rgb": stage_rgb,
+    "rgb_catcher": stage_rgb_catcher,
     "eval": stage_eval,
 }
 

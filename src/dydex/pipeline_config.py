@@ -9,7 +9,7 @@ from dydex.experts.distill import ExpertDistillConfig
 from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.distill import DistillConfig
 
-STAGES = ("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "eval")
+STAGES = ("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "rgb_catcher", "eval")
 DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "catcher", "rgb", "eval")
 PAIRS = ("prior", "ensemble", "catcher", "mappo")
 """The stages whose output is a geometric pair."""
@@ -149,6 +149,26 @@ class PipelineConfig:
     rgb_chain_objects: str = "train"
     """The object set of the `rgb_chain_seeds` passes: the training objects, where the RGB pair
     falls short of its goal."""
+    rgb_catcher_prior: ExpertDistillConfig = field(
+        default_factory=lambda: ExpertDistillConfig(agents=("catcher",))
+    )
+    """The rgb_catcher stage's start: a catcher distilled from nothing beside the privileged
+    thrower (geometric f, the thrower's filter off: the defaults; `out` OUT/rgb_catcher_prior,
+    about 3.3 min). Its `catcher_history` is the stage's passes' (docs/results.md, study 21: 4
+    frames did not beat 1 in rgb mode)."""
+    rgb_catcher_seeds: tuple[int, ...] = (0, 1)
+    """The rgb_catcher stage's passes, by their seeds (added to `seed`), each from the
+    `rgb_catcher_prior` catcher beside OUT/rgb's thrower (`dydex pair`, OUT/rgb_catcher_pair):
+    distilled from the privileged catcher in rgb mode on that thrower's throws, which it keeps (the
+    catcher stage's settings and learning rates, on `rgb_chain_objects`), in
+    OUT/rgb_catcher_pass<k>; OUT/rgb_catcher is their merge (one pass: OUT/rgb_catcher itself).
+    Measured (docs/results.md, study 21; training objects, 432 episodes, seed 11): the two passes
+    96.3 and 93.8 %, their mean action 97.5 %, the RGB stage's three-member pair then committed
+    95.4 %."""
+    rgb_pair: str | None = None
+    """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
+    rgb_catcher stage's catcher) or "rgb" (the RGB stage's pair); None: "rgb_catcher" where that
+    stage is among `stages`, else "rgb"."""
     eval_episodes: int = 200
     """Episodes per object of the geometric pair's evaluation."""
     rgb_eval_episodes: int = 100
@@ -162,6 +182,13 @@ class PipelineConfig:
             raise ValueError(
                 f"PipelineConfig.catcher_seeds must be one or more seeds >= 0, got {self.catcher_seeds}"
             )
+        if not self.rgb_catcher_seeds or min(self.rgb_catcher_seeds) < 0:
+            raise ValueError(
+                "PipelineConfig.rgb_catcher_seeds must be one or more seeds >= 0, "
+                f"got {self.rgb_catcher_seeds}"
+            )
+        if self.rgb_pair not in (None, "rgb", "rgb_catcher"):
+            raise ValueError(f"PipelineConfig.rgb_pair must be 'rgb' or 'rgb_catcher', got {self.rgb_pair!r}")
         for name in ("catcher_polish_seeds", "rgb_polish_seeds", "rgb_chain_seeds"):
             if min(getattr(self, name), default=0) < 0:
                 raise ValueError(f"PipelineConfig.{name} must be seeds >= 0, got {getattr(self, name)}")

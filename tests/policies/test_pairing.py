@@ -117,3 +117,11 @@ def test_a_catcher_that_reads_other_features_is_named(tmp_path):
     with pytest.raises(ValueError, match=r"PairConfig.catcher: .*catcher/checkpoint.pt has observations"):
         pair(PairConfig(thrower=tmp_path / "thrower", catcher=tmp_path / "catcher", out=tmp_path / "bad"))
     assert not (tmp_path / "bad").exists()
+    # A catcher whose run saw the thrower with other frames: its critic reads a thrower.q_prev the
+    # pair's state does not have.
+    _run(tmp_path / "other", dataclasses.replace(env, thrower_history=2), seed=2)
+    with pytest.raises(
+        ValueError, match=r"PairConfig.catcher: .*other/checkpoint.pt: .*'thrower.q_prev' \(13\)"
+    ):
+        pair(PairConfig(thrower=tmp_path / "thrower", catcher=tmp_path / "other", out=tmp_path / "bad"))
+    assert not (tmp_path / "bad").exists()

@@ -108,9 +108,16 @@ def pair(cfg: PairConfig) -> Path:
         require_keys(blobs[a], ("agents",), f)
     agents = {}
     for a, other in (("thrower", "catcher"), ("catcher", "thrower")):
-        state = widen_critic(
-            blobs[a]["agents"][a], own[a].state, blobs[other]["agents"][other], own[other].state, target.state
-        )
+        try:
+            state = widen_critic(
+                blobs[a]["agents"][a],
+                own[a].state,
+                blobs[other]["agents"][other],
+                own[other].state,
+                target.state,
+            )
+        except ValueError as exc:
+            raise ValueError(f"PairConfig.{a}: {files[a]}: {exc}") from None
         k = counts[a]
         agents[a] = state if k == 1 else pack_blocks(state, inner_layers(state), k)
     sizes = {a: network_sizes(f) for a, f in files.items()}
