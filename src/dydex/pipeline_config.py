@@ -162,9 +162,9 @@ class PipelineConfig:
     distilled from the privileged catcher in rgb mode on that thrower's throws, which it keeps (the
     catcher stage's settings and learning rates, on `rgb_chain_objects`), in
     OUT/rgb_catcher_pass<k>; OUT/rgb_catcher is their merge (one pass: OUT/rgb_catcher itself).
-    Measured (docs/results.md, study 21; training objects, 432 episodes, seed 11): the two passes
-    96.3 and 93.8 %, their mean action 97.5 %, the RGB stage's three-member pair then committed
-    95.4 %."""
+    Measured (docs/results.md, study 21; 48 episodes per object): the two passes 96.3 and 93.8 %
+    on seed 11's training objects, their mean action 96.8 / 88.1 % over seeds 11-13 (training /
+    unseen objects), the committed RGB pair 96.5 / 89.0 %."""
     rgb_pair: str | None = None
     """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
     rgb_catcher stage's catcher) or "rgb" (the RGB stage's pair); None: "rgb_catcher" where that
