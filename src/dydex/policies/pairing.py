@@ -133,8 +133,8 @@ def pair(cfg: PairConfig) -> Path:
             "member_hidden": member_hidden,
             "kept": [b for b in files if b != a],
         }
-    config = json.loads(json.dumps(configs["thrower"]))
-    config["env"]["catcher_history"] = catcher_history
+    thrower = configs["thrower"]
+    config = thrower | {"env": thrower["env"] | {"catcher_history": catcher_history}}  # write_run copies it
     out = Path(cfg.out)
     profile = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
     write_run(out, agents, config, widths, widths["catcher"], profile, record)
