@@ -21,6 +21,7 @@ from dydex.policies.ensemble import (
     flatten_agent,
     merge,
     merge_agent,
+    pad_agent,
     split,
 )
 from dydex.policies.human import OBS_DIM, HumanPolicy, HumanPolicyConfig, load_human_policy
@@ -195,15 +196,27 @@ def test_split_members_act_as_the_merge_merge_back_and_pair(tmp_path, capsys):
         assert state["catcher"]["actor.net.2.weight"].shape == (widths["catcher"][1], widths["catcher"][0])
     cli.main(["merge", "--checkpoints", *map(str, runs), "--out", str(tmp_path / "again")])
     assert run_config(tmp_path / "again")["merge"]["kept"] == ["thrower"]
+    # Members of other widths: member 3 beside the merge of members 1 and 2 (as one, twice as
+    # wide) is padded to its width; their mean is (a_3 + (a_1 + a_2) / 2) / 2.
+    cli.main(["merge", "--checkpoints", *map(str, runs[:2]), "--out", str(tmp_path / "ab_merged")])
+    cli.main(
+        ["merge", "--checkpoints", str(runs[2]), str(tmp_path / "ab_merged"), "--out", str(tmp_path / "wide")]
+    )
+    wide = run_config(tmp_path / "wide")
+    assert wide["merge"]["member_hidden"]["catcher"] == [2 * h for h in widths["catcher"]]
+    assert wide["algo"]["hidden"] == [4 * h for h in widths["catcher"]]
     env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=2, objects="cube"), seed=0)
     obs = env.reset(seed=0)
     members = [PolicyPair(r, env) for r in runs]
     merged, again = PolicyPair(GEOMETRIC, env), PolicyPair(tmp_path / "again", env)
+    padded = PolicyPair(tmp_path / "wide", env)
     for _ in range(10):
         m = merged.act(env, obs)[0]
         acts = [p.act(env, obs)[0]["catcher"] for p in members]
         np.testing.assert_allclose(np.mean(acts, axis=0), m["catcher"], atol=1e-5)
         np.testing.assert_allclose(again.act(env, obs)[0]["catcher"], m["catcher"], atol=1e-5)
+        expected = (acts[2] + (acts[0] + acts[1]) / 2) / 2
+        np.testing.assert_allclose(padded.act(env, obs)[0]["catcher"], expected, atol=1e-5)
         assert np.abs(acts[0] - acts[1]).max() > 1e-3  # the members differ
         obs, *_ = env.step(m)
     env.close()
@@ -267,13 +280,31 @@ def test_members_with_other_observations_are_named(tmp_path):
     (other / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has observations"):
         merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "merged"))
-    # Flattened, the committed merge's members are 768 wide; a run of its whole width is not.
-    del config["merge"]
+    # Networks of another depth are named too.
     config["env"]["thrower_history"] = run_config(GEOMETRIC)["env"]["thrower_history"]
+    config["algo"]["agent_hidden"] = {"thrower": [256, 128]}
     (other / "config.json").write_text(json.dumps(config))
-    merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "as_one"))
-    with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has member widths"):
-        merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "flat", flatten=True))
+    with pytest.raises(ValueError, match=f"MergeConfig.checkpoints: {other}/checkpoint.pt has hidden layers"):
+        merge(MergeConfig(checkpoints=(GEOMETRIC, other), out=tmp_path / "merged"))
+
+
+def test_a_padded_agent_acts_and_values_as_before():
+    narrow, wide = _member(0), _member(1, hidden=(12, 9))
+    padded = Agent(SPEC, MAPPOConfig(hidden=(12, 9)))
+    padded.load_state_dict(pad_agent(narrow.state_dict(), [12, 9]))
+    merged = Agent(SPEC, MAPPOConfig(hidden=(24, 18)))
+    merged.load_state_dict(merge_agent([pad_agent(narrow.state_dict(), [12, 9]), wide.state_dict()]))
+    obs, state = torch.randn(64, SPEC.obs_dim), torch.randn(64, SPEC.state_dim)
+    with torch.no_grad():
+        assert torch.allclose(padded.actor(obs), narrow.actor(obs), atol=1e-6)
+        assert torch.allclose(padded.critic.value(state), narrow.critic.value(state), atol=1e-6)
+        mean = (narrow.actor(obs) + wide.actor(obs)) / 2
+        assert torch.allclose(merged.actor(obs), mean, atol=1e-5)
+    assert padded.actor.net[0].weight[8:].abs().sum() == 0
+    with pytest.raises(
+        ValueError, match=r"merge: actor.net is \[12, 9\] wide, which does not fit in \[8, 6\]"
+    ):
+        pad_agent(wide.state_dict(), [8, 6])
 
 
 def test_merged_pi_star_is_its_members_mean_action(tmp_path):

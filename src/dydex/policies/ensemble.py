@@ -15,7 +15,9 @@ member wide. So `dydex eval`, `export`, `deploy` and `distill --teacher` read th
 as any other, and `train --init-from` with its widths: `algo.hidden` K times the members', and
 `algo.agent_hidden` for the agents kept one wide (its config.json, which records the members
 under `merge`). It equals the members' mean wherever no member's normalised input passes its clip
-(±10 standard deviations).
+(±10 standard deviations). Members of one depth but other widths are merged too: each narrower
+member is first widened to the widest (`pad_agent`: added units with zero weights in and out, so
+its actions and values are unchanged).
 
 A merged checkpoint given to `dydex merge` is one member, its mean action weighed as one; with
 `--flatten` it counts as its members: its block-diagonal networks split back into one network per
@@ -56,6 +58,7 @@ __all__ = [
     "merge",
     "merge_agent",
     "merge_human",
+    "pad_agent",
     "shared",
     "split",
     "write_run",
@@ -74,8 +77,7 @@ class MergeConfig:
     """Output run directory: checkpoint.pt (pi*: policy.pt) and config.json."""
     flatten: bool = False
     """A merged checkpoint among `checkpoints` counts as its members, each weighed as one of the
-    others (False: as one member, its mean action); its members must be as wide as the others.
-    Agent checkpoints only."""
+    others (False: as one member, its mean action). Agent checkpoints only."""
 
     def __post_init__(self) -> None:
         if len(self.checkpoints) < 2:
@@ -189,6 +191,23 @@ def flatten_agent(state: dict, member_hidden: list[int], k: int) -> list[dict]:
     return members
 
 
+def pad_agent(state: dict, hidden: list[int]) -> dict:
+    """An agent's state dict with its actor's and critic's hidden layers `hidden` wide: the added
+    units have zero weights in and out, so its actions and values are unchanged."""
+    state = dict(state)
+    for net in ("actor.net", "critic.net"):
+        layers = _linear_keys(state, net)
+        widths = [state[f"{layer}.weight"].shape[0] for layer in layers[:-1]]
+        if len(widths) != len(hidden) or any(w > h for w, h in zip(widths, hidden, strict=True)):
+            raise ValueError(f"merge: {net} is {widths} wide, which does not fit in {list(hidden)}")
+        for i, layer in enumerate(layers):
+            rows = hidden[i] - widths[i] if i < len(widths) else 0
+            cols = hidden[i - 1] - widths[i - 1] if i else 0
+            state[f"{layer}.weight"] = torch.nn.functional.pad(state[f"{layer}.weight"], (0, cols, 0, rows))
+            state[f"{layer}.bias"] = torch.nn.functional.pad(state[f"{layer}.bias"], (0, rows))
+    return state
+
+
 def merge_human(members: list[dict]) -> dict:
     """pi*'s state dict (`policies.human.HumanPolicy`) acting with its members' mean action; its
     sigma is their geometric mean, as an agent's log sigma is the members' mean."""
@@ -262,7 +281,7 @@ def merge(cfg: MergeConfig) -> Path:
     for f, c, w in zip(files[1:], configs[1:], widths[1:], strict=True):
         for what, theirs, ours in (
             ("algorithm", c["algo"]["algo"], first["algo"]["algo"]),
-            ("member widths", w, widths[0]),
+            ("hidden layers", {a: len(h) for a, h in w.items()}, {a: len(h) for a, h in widths[0].items()}),
             ("observations", layout_for(run_env_config(f)).spans(), layout),
         ):
             if theirs != ours:
@@ -270,12 +289,14 @@ def merge(cfg: MergeConfig) -> Path:
     blobs = [load(f) for f in files]
     for f, b in zip(files, blobs, strict=True):
         require_keys(b, ("agents",), f)
-    member_hidden = widths[0]
+    # Each agent's members as wide as the widest, layer by layer.
+    member_hidden = {a: [max(h) for h in zip(*(w[a] for w in widths), strict=True)] for a in widths[0]}
     members: dict[str, list[dict]] = {a: [] for a in blobs[0]["agents"]}
-    for c, b in zip(configs, blobs, strict=True):
+    for c, b, w in zip(configs, blobs, widths, strict=True):
         for a in members:
             k = member_count(c, a) if cfg.flatten else 1
-            members[a] += [b["agents"][a]] if k == 1 else flatten_agent(b["agents"][a], member_hidden[a], k)
+            own = [b["agents"][a]] if k == 1 else flatten_agent(b["agents"][a], w[a], k)
+            members[a] += [s if w[a] == member_hidden[a] else pad_agent(s, member_hidden[a]) for s in own]
     kept = [a for a, m in members.items() if shared(m)]
     agents = {
         a: copy.deepcopy(m[0]) if a in kept else pack_blocks(merge_agent(m), inner_layers(m[0]), len(m))
