@@ -39,15 +39,16 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 thrower (OUT/rgb_catcher_pair), passes from that pair distilled from the privileged
                 catcher in rgb mode on the RGB thrower's throws (`rgb_catcher_seeds`, the catcher
                 stage's settings, `--objects train`; OUT/rgb_catcher_pass<k>), and their merge:
-                OUT/rgb_catcher, the RGB pair (`rgb_pair`); not a default stage yet
+                OUT/rgb_catcher, the RGB pair (`rgb_pair`)
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair (`rgb_pair`),
                 training and unseen objects
 
 The shipped policies come from these stages: the geometric pair (`checkpoints/mappo_cpu_geometric`)
 is the mean of two runs of the catcher stage on the thrower of an earlier ensemble (`dydex merge
 --flatten`): one from that ensemble's catcher, one from the catcher of this recipe run from nothing
-(docs/results.md, studies 16 and 18); the RGB pair (`checkpoints/mappo_rgb`) is the rgb stage on an
-earlier geometric pair. Priors of the same recipe on other seeds differ by up to 15 points of
+(docs/results.md, studies 16 and 18); the RGB pair (`checkpoints/mappo_rgb`) is the rgb_catcher
+stage on the pair of the rgb stage run on an earlier geometric pair (its thrower; studies 13, 21 and
+22). Priors of the same recipe on other seeds differ by up to 15 points of
 success, and their mean action is better than any of them (docs/results.md).
 MAPPO from the prior lost its successes within a few hundred iterations in every run measured
 without the anchor to its start; anchored (`mappo_anchor_coef`), MAPPO from a distilled pair kept

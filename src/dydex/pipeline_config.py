@@ -10,7 +10,7 @@ from dydex.policies.human_dagger import BCDaggerConfig
 from dydex.rl.distill import DistillConfig
 
 STAGES = ("pi_star", "prior", "ensemble", "catcher", "mappo", "rgb", "rgb_catcher", "eval")
-DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "catcher", "rgb", "eval")
+DEFAULT_STAGES = ("pi_star", "prior", "ensemble", "catcher", "rgb", "rgb_catcher", "eval")
 PAIRS = ("prior", "ensemble", "catcher", "mappo")
 """The stages whose output is a geometric pair."""
 
@@ -162,9 +162,11 @@ class PipelineConfig:
     distilled from the privileged catcher in rgb mode on that thrower's throws, which it keeps (the
     catcher stage's settings and learning rates, on `rgb_chain_objects`), in
     OUT/rgb_catcher_pass<k>; OUT/rgb_catcher is their merge (one pass: OUT/rgb_catcher itself).
-    Measured (docs/results.md, study 21; 48 episodes per object): the two passes 96.3 and 93.8 %
-    on seed 11's training objects, their mean action 96.8 / 88.1 % over seeds 11-13 (training /
-    unseen objects), the committed RGB pair 96.5 / 89.0 %."""
+    Measured (docs/results.md, studies 21 and 22; 48 episodes per object): the two passes 96.3 and
+    93.8 % on seed 11's training objects, their mean action 96.8 / 88.1 % over seeds 11-13 (training
+    / unseen objects; the RGB pair before it 96.5 / 89.0 %) and 96.8 / 88.1 % on seed 0 (100 per
+    object; the pair before on the same machine 96.7 / 89.4 %); with two more passes (seeds 2, 3)
+    417 of 432 on seed 11, the two 412 on the same machine."""
     rgb_pair: str | None = None
     """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
     rgb_catcher stage's catcher) or "rgb" (the RGB stage's pair); None: "rgb_catcher" where that

@@ -140,8 +140,9 @@ def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():
 
 
 def _rgb_student(tmp_path):
-    """The committed RGB pair's first member, its DAgger student (`dydex split`): a student of an
-    earlier, narrower teacher, with the geometric pair's observations (its f rendered)."""
+    """The committed RGB pair's first member (`dydex split`): its thrower, a DAgger student of an
+    earlier geometric pair, beside a catcher distilled in rgb mode, with the geometric pair's
+    observations (its f rendered)."""
     from dydex.policies.ensemble import SplitConfig, split
 
     return split(SplitConfig(checkpoint=TEACHER.parent / "mappo_rgb", out=tmp_path / "rgb_split"))[0]
