@@ -166,7 +166,8 @@ class PipelineConfig:
     93.8 % on seed 11's training objects, their mean action 96.8 / 88.1 % over seeds 11-13 (training
     / unseen objects; the RGB pair before it 96.5 / 89.0 %) and 96.8 / 88.1 % on seed 0 (100 per
     object; the pair before on the same machine 96.7 / 89.4 %); with two more passes (seeds 2, 3)
-    417 of 432 on seed 11, the two 412 on the same machine."""
+    417 of 432 on seed 11, the two 412 on the same machine; with those and the pair before's three
+    catchers, 1,252 of 1,296 over seeds 11-13 against the two's 1,248."""
     rgb_pair: str | None = None
     """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
     rgb_catcher stage's catcher) or "rgb" (the RGB stage's pair); None: "rgb_catcher" where that
