@@ -8,6 +8,7 @@ dydex bc train --data out/demos.h5 --out out/bc
 dydex bc dagger --out out/bc_dagger           # pi* by DAgger with the scripted thrower as the expert
 dydex experts distill --out runs/experts_dagger   # the privileged experts into the pair's observations
 dydex experts mix --thrower student --catcher expert   # which agent of a checkpoint loses the handovers
+dydex experts refit --datasets runs/p1 runs/p2 --init-from runs/paired --out runs/refit   # on their labels
 dydex train cpu [--iterations 200 --env.num-envs 32 --algo.lambda-reg 0 ...]   # or: train paper
 dydex train --resume runs/RUN                # continue a run exactly, with its own config.json
 dydex pipeline --out runs/pipeline            # every stage from nothing to the evaluated policies
@@ -57,6 +58,7 @@ from dydex.eval.plots import (
 from dydex.eval.view import ViewConfig, view
 from dydex.experts.distill import ExpertDistillConfig, distill_experts
 from dydex.experts.mix import MixConfig, mix
+from dydex.experts.refit import RefitConfig, refit
 from dydex.pipeline import PipelineConfig, pipeline
 from dydex.policies.ensemble import MergeConfig, SplitConfig, merge, split
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
@@ -91,6 +93,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "experts eval": (ExpertEvalConfig, run_eval),
     "experts distill": (ExpertDistillConfig, distill_experts),
     "experts mix": (MixConfig, mix),
+    "experts refit": (RefitConfig, refit),
     "vision pretrain": (PretrainConfig, pretrain),
     "vision eval": (VisionEvalConfig, eval_vision),
     "vision figure": (ThrowGridConfig, throw_grid),
@@ -102,7 +105,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
 GROUPS = {
     "demos": "Human demonstrations: record them, summarise a file.",
     "bc": "The human policy pi*: train it (from demonstrations, or by DAgger), evaluate it.",
-    "experts": "The privileged expert pair: evaluate it, distil it, mix it with a checkpoint's students.",
+    "experts": "The privileged experts: evaluate, distil, mix with a checkpoint's students, refit on labels.",
     "vision": "The vision encoder: pretrain it on mask labels, evaluate it per object, draw a throw.",
     "deploy": "Deployment: check an export, drive the simulated robot through its runtime and safety layer.",
     "plot": "Figures: learning curves, the lambda_reg sweep, object paths, a two-view frame strip.",
