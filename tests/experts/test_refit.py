@@ -92,6 +92,11 @@ def test_refit_refuses_bad_input_by_name(runs, tmp_path):
     np.savez(tmp_path / "narrow.npz", **data)
     with pytest.raises(ValueError, match="observations of size"):
         Refitter(RefitConfig(datasets=(tmp_path / "narrow.npz",), init_from=a, out=tmp_path / "y"))
+    data = dict(np.load(a / "dataset.npz"))
+    data["catcher_label"] = data["catcher_label"][:, :7]
+    np.savez(tmp_path / "short.npz", **data)
+    with pytest.raises(ValueError, match="labels of shape"):
+        Refitter(RefitConfig(datasets=(tmp_path / "short.npz",), init_from=a, out=tmp_path / "z"))
 
 
 def test_refit_with_hidden_starts_fresh_networks_that_read_as_the_start(runs, tmp_path):

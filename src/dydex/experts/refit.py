@@ -91,10 +91,13 @@ def dataset_file(path: Path) -> Path:
     return file
 
 
-def load_union(paths: tuple[Path, ...], agents: tuple[str, ...], widths: dict[str, int]) -> dict[str, list]:
+def load_union(
+    paths: tuple[Path, ...], agents: tuple[str, ...], widths: dict[str, int], actions: dict[str, int]
+) -> dict[str, list]:
     """The datasets' observations, labels and weights of `agents`, concatenated in the given order,
-    as `DAgger.data` holds them (one array per key). `widths`: each agent's observation size; a
-    dataset of another size, or without an agent's samples, is a ValueError naming it."""
+    as `DAgger.data` holds them (one array per key). `widths` and `actions`: each agent's observation
+    and action sizes; a dataset of other sizes, or without an agent's samples, is a ValueError
+    naming it."""
     data: dict[str, list] = {f"{a}_{k}": [] for a in AGENTS for k in ("obs", "label", "weight")}
     for path in paths:
         file = dataset_file(path)
@@ -108,9 +111,15 @@ def load_union(paths: tuple[Path, ...], agents: tuple[str, ...], widths: dict[st
                         f"RefitConfig.datasets: {file} has {a} observations of size {obs.shape[1:]}, "
                         f"the start's {a} reads {widths[a]}"
                     )
+                label = blob[f"{a}_label"]
+                if label.shape != (len(obs), actions[a]):
+                    raise ValueError(
+                        f"RefitConfig.datasets: {file} has {a} labels of shape {label.shape}, "
+                        f"expected ({len(obs)}, {actions[a]}) (the start's {a} actions)"
+                    )
                 weight = blob[f"{a}_weight"] if f"{a}_weight" in blob else np.ones(len(obs), np.float32)
                 data[f"{a}_obs"].append(obs.astype(np.float32))
-                data[f"{a}_label"].append(blob[f"{a}_label"].astype(np.float32))
+                data[f"{a}_label"].append(label.astype(np.float32))
                 data[f"{a}_weight"].append(weight.astype(np.float32))
     return {k: [np.concatenate(v)] if v else [] for k, v in data.items()}
 
@@ -163,7 +172,8 @@ class Refitter(DAgger):
             a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
         }
         widths = {a: self.student[a].spec.obs_dim for a in cfg.agents}
-        self.data = load_union(cfg.datasets, tuple(cfg.agents), widths)
+        actions = {a: self.student[a].spec.act_dim for a in cfg.agents}
+        self.data = load_union(cfg.datasets, tuple(cfg.agents), widths, actions)
 
     def run(self) -> Path:
         from dydex.policies.ensemble import write_run
