@@ -100,7 +100,8 @@ class ExpertDistillConfig:
     not help its student (78.2 % against 83.3 %); with today's (study 20), catcher students
     distilled from nothing caught 98.1 % with 4 frames against 94.8 % with 1 (two training seeds,
     two evaluation seeds each), 96.6 against 92.5 % under the pairs' thrower filter (study 21);
-    taken to rgb mode by one pass on the RGB thrower's throws, 4 frames did not beat 1 (study 21)."""
+    taken to rgb mode by one pass on the RGB thrower's throws, 4 frames did not beat 1 (study 21);
+    distilled under the pairs' filter (0.5, 0.35), 1 / 4 / 8 frames 832 / 838 / 778 of 864 (study 23)."""
     command_obs: tuple[str, ...] = ()
     """EnvConfig.command_obs of the distillation env (and of the checkpoint's env): the agents that
     observe their last filtered arm command."""
