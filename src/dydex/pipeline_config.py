@@ -155,7 +155,9 @@ class PipelineConfig:
     """The rgb_catcher stage's start: a catcher distilled from nothing beside the privileged
     thrower (geometric f, the thrower's filter off: the defaults; `out` OUT/rgb_catcher_prior,
     about 3.3 min). Its `catcher_history` is the stage's passes' (docs/results.md, study 21: 4
-    frames did not beat 1 in rgb mode)."""
+    frames did not beat 1 in rgb mode). Distilled under the pairs' filter (0.5, 0.35) it starts 33
+    of 864 better on the exact features, and the stage from it ends level (413 against 412 of 432
+    on seed 11, study 23)."""
     rgb_catcher_seeds: tuple[int, ...] = (0, 1)
     """The rgb_catcher stage's passes, by their seeds (added to `seed`), each from the
     `rgb_catcher_prior` catcher beside OUT/rgb's thrower (`dydex pair`, OUT/rgb_catcher_pair):
