@@ -112,6 +112,9 @@ class ExpertDistillConfig:
     averaged: tuple[str, ...] = ()
     """EnvConfig.averaged of the distillation env (and of the checkpoint's env): observation parts
     whose running average the students also see ("thrower.p_target", ...)."""
+    average_weight: float = 0.1
+    """EnvConfig.average_weight of the distillation env (and of the checkpoint's env): w of the
+    running averages, m_t = w o_t + (1 - w) m_{t-1}."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's. With
     `init_from`, the sizes of that checkpoint's networks instead (a `dydex merge` pair's too)."""
@@ -211,6 +214,7 @@ class ExpertDistillConfig:
             thrower_history=self.thrower_history,
             catcher_history=self.catcher_history,
             averaged=self.averaged,
+            average_weight=self.average_weight,
             command_obs=self.command_obs,
             randomization=RandomizationConfig(enabled=self.randomization, feature_noise=self.feature_noise),
         )
