@@ -395,3 +395,11 @@ def test_a_dataset_written_without_sample_weights_resumes_with_weights_of_one(tm
     resumed = np.load(tmp_path / "dataset.npz")
     np.testing.assert_array_equal(resumed["thrower_weight"], np.ones(48, np.float32))
     np.testing.assert_array_equal(resumed["catcher_obs"][:24], data["catcher_obs"])
+
+
+def test_average_weight_reaches_the_distillation_env_and_is_checked_there(tmp_path):
+    cfg = _expert_cfg(tmp_path, 1, averaged=("catcher.q",), average_weight=0.5)
+    env = cfg.env_config()
+    assert env.averaged == ("catcher.q",) and env.average_weight == 0.5
+    with pytest.raises(ValueError, match="average_weight"):
+        _expert_cfg(tmp_path, 1, average_weight=1.5).env_config()
