@@ -30,3 +30,15 @@ def test_an_object_the_hands_cannot_hold_is_refused(tmp_path):
         EnvConfig(objects=_file(tmp_path, size=[2.0]))
     assert EnvConfig(objects=_file(tmp_path, size=[MAX_OBJECT_RADIUS])).objects.endswith("mine.yaml")
     assert EnvConfig(objects="train,bottle").objects == "train,bottle"  # the catalogue is not checked
+
+
+def test_randomization_without_fixes_the_named_terms_and_names_an_unknown_one():
+    from dydex.envs.config import RandomizationConfig
+
+    rand = RandomizationConfig().without(("obs_noise", "joint_damping"), "X.off")
+    assert rand.obs_noise_std == 0.0 and not rand.joint_damping and not rand.on("joint_damping")
+    assert rand.joint_stiffness and rand.obs_bias_std == 0.001 and rand.enabled  # the rest as it was
+    assert RandomizationConfig().without(()) == RandomizationConfig()
+    assert "obs_noise" in RandomizationConfig.switches() and "enabled" not in RandomizationConfig.switches()
+    with pytest.raises(ValueError, match=r"X.off: 'gravity' is not one of"):
+        RandomizationConfig().without(("gravity",), "X.off")

@@ -403,3 +403,11 @@ def test_average_weight_reaches_the_distillation_env_and_is_checked_there(tmp_pa
     assert env.averaged == ("catcher.q",) and env.average_weight == 0.5
     with pytest.raises(ValueError, match="average_weight"):
         _expert_cfg(tmp_path, 1, average_weight=1.5).env_config()
+
+
+def test_off_fixes_randomisation_terms_of_the_distillation_env(tmp_path):
+    env = _expert_cfg(tmp_path, 1, off=("obs_noise", "joint_damping")).env_config()
+    assert env.randomization.obs_noise_std == 0.0 and not env.randomization.joint_damping
+    assert env.randomization.friction  # the others stay on
+    with pytest.raises(ValueError, match="ExpertDistillConfig.off"):
+        _expert_cfg(tmp_path, 1, off=("gravity",))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from dydex.envs.features import FEATURE_SOURCES, is_import_path
@@ -114,6 +114,25 @@ class RandomizationConfig:
     def on(self, term: str) -> bool:
         """Whether a switchable term is active (the master switch and its own)."""
         return self.enabled and bool(getattr(self, term))
+
+    @staticmethod
+    def switches() -> tuple[str, ...]:
+        """The names of the terms that can be switched off one by one (the boolean fields but
+        `enabled`), and "obs_noise" (the per-step observation noise, `obs_noise_std`)."""
+        names = tuple(f.name for f in fields(RandomizationConfig) if f.type in (bool, "bool"))
+        return ("obs_noise", *(n for n in names if n != "enabled"))
+
+    def without(self, terms: Sequence[str], owner: str = "off") -> RandomizationConfig:
+        """A copy with `terms` (of `switches()`) fixed at nominal; an unknown term is a ValueError
+        naming `owner` (the field that asked) and the allowed names."""
+        allowed = self.switches()
+        for term in terms:
+            if term not in allowed:
+                raise ValueError(f"{owner}: {term!r} is not one of {allowed}")
+        changes: dict = {t: False for t in terms if t != "obs_noise"}
+        if "obs_noise" in terms:
+            changes["obs_noise_std"] = 0.0
+        return replace(self, **changes)
 
 
 @dataclass(frozen=True)

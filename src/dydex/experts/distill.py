@@ -112,6 +112,10 @@ class ExpertDistillConfig:
     averaged: tuple[str, ...] = ()
     """EnvConfig.averaged of the distillation env (and of the checkpoint's env): observation parts
     whose running average the students also see ("thrower.p_target", ...)."""
+    off: tuple[str, ...] = ()
+    """Randomisation terms of the distillation env (and of the checkpoint's env) fixed at nominal:
+    "obs_noise" or a `RandomizationConfig` switch ("joint_damping", ...), as `dydex experts mix
+    --off`: which term makes the teacher's labels hard to fit (benchmarks/label_fit.py)."""
     average_weight: float = 0.1
     """EnvConfig.average_weight of the distillation env (and of the checkpoint's env): w of the
     running averages, m_t = w o_t + (1 - w) m_{t-1}."""
@@ -200,6 +204,7 @@ class ExpertDistillConfig:
             )
         if not self.init_std > 0:
             raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
+        RandomizationConfig().without(self.off, "ExpertDistillConfig.off")
         for name in ("catch_weight", "catch_window"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ExpertDistillConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -216,7 +221,9 @@ class ExpertDistillConfig:
             averaged=self.averaged,
             average_weight=self.average_weight,
             command_obs=self.command_obs,
-            randomization=RandomizationConfig(enabled=self.randomization, feature_noise=self.feature_noise),
+            randomization=RandomizationConfig(
+                enabled=self.randomization, feature_noise=self.feature_noise
+            ).without(self.off, "ExpertDistillConfig.off"),
         )
 
 

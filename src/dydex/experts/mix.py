@@ -35,7 +35,6 @@ ROLES = ("student", "expert")
 PHASES = ("all", "intercept", "brake", "hold")
 BRAKE_WINDOW = 0.2
 """Seconds from the privileged catcher's first contact that `MixConfig.expert_phase` "brake" spans."""
-_SWITCHES = tuple(f.name for f in dataclasses.fields(RandomizationConfig) if f.type in (bool, "bool"))
 
 
 @dataclass
@@ -98,9 +97,7 @@ class MixConfig:
                 raise ValueError(f"MixConfig.expert_actions: 'agent.arm' or 'agent.hand', got {part!r}")
         if self.expert_phase not in PHASES:
             raise ValueError(f"MixConfig.expert_phase must be one of {PHASES}, got {self.expert_phase!r}")
-        for term in self.off:
-            if term != "obs_noise" and term not in _SWITCHES:
-                raise ValueError(f"MixConfig.off: {term!r} is not 'obs_noise' or one of {_SWITCHES}")
+        RandomizationConfig().without(self.off, "MixConfig.off")
         if self.action_noise is not None and not 0.0 <= self.action_noise <= 1.0:
             raise ValueError(f"MixConfig.action_noise must be in [0, 1], got {self.action_noise}")
         for name in ("episodes", "num_envs"):
@@ -114,14 +111,13 @@ class MixConfig:
             num_envs=self.num_envs,
             objects=self.objects,
         )
-        changes = {t: False for t in self.off if t != "obs_noise"}
-        if "obs_noise" in self.off:
-            changes["obs_noise_std"] = 0.0
+        changes = {}
         if self.feature_noise is not None:
             changes["feature_noise"] = self.feature_noise
         if self.action_noise is not None:
             changes["action_noise_std"] = self.action_noise
-        rand = dataclasses.replace(cfg.randomization, obs_noise_parts=tuple(self.noise_parts), **changes)
+        rand = cfg.randomization.without(self.off, "MixConfig.off")
+        rand = dataclasses.replace(rand, obs_noise_parts=tuple(self.noise_parts), **changes)
         env = {} if self.action_filter is None else {"action_filter": tuple(self.action_filter)}
         return dataclasses.replace(cfg, randomization=rand, **env)
 
