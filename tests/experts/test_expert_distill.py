@@ -409,5 +409,7 @@ def test_off_fixes_randomisation_terms_of_the_distillation_env(tmp_path):
     env = _expert_cfg(tmp_path, 1, off=("obs_noise", "joint_damping")).env_config()
     assert env.randomization.obs_noise_std == 0.0 and not env.randomization.joint_damping
     assert env.randomization.friction  # the others stay on
+    parts = _expert_cfg(tmp_path, 1, noise_parts=("catcher.q",)).env_config().randomization.obs_noise_parts
+    assert parts == ("catcher.q",)
     with pytest.raises(ValueError, match="ExpertDistillConfig.off"):
         _expert_cfg(tmp_path, 1, off=("gravity",))

@@ -116,6 +116,9 @@ class ExpertDistillConfig:
     """Randomisation terms of the distillation env (and of the checkpoint's env) fixed at nominal:
     "obs_noise" or a `RandomizationConfig` switch ("joint_damping", ...), as `dydex experts mix
     --off`: which term makes the teacher's labels hard to fit (benchmarks/label_fit.py)."""
+    noise_parts: tuple[str, ...] = ()
+    """RandomizationConfig.obs_noise_parts of the distillation env (and of the checkpoint's env):
+    the observation parts that get the per-step noise ("catcher.q", ...); empty: every part."""
     average_weight: float = 0.1
     """EnvConfig.average_weight of the distillation env (and of the checkpoint's env): w of the
     running averages, m_t = w o_t + (1 - w) m_{t-1}."""
@@ -222,7 +225,7 @@ class ExpertDistillConfig:
             average_weight=self.average_weight,
             command_obs=self.command_obs,
             randomization=RandomizationConfig(
-                enabled=self.randomization, feature_noise=self.feature_noise
+                enabled=self.randomization, feature_noise=self.feature_noise, obs_noise_parts=self.noise_parts
             ).without(self.off, "ExpertDistillConfig.off"),
         )
 
