@@ -411,5 +411,6 @@ def test_off_fixes_randomisation_terms_of_the_distillation_env(tmp_path):
     assert env.randomization.friction  # the others stay on
     parts = _expert_cfg(tmp_path, 1, noise_parts=("catcher.q",)).env_config().randomization.obs_noise_parts
     assert parts == ("catcher.q",)
+    assert _expert_cfg(tmp_path, 1, feature_history=12).env_config().history == 12
     with pytest.raises(ValueError, match="ExpertDistillConfig.off"):
         _expert_cfg(tmp_path, 1, off=("gravity",))

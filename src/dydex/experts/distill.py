@@ -116,6 +116,9 @@ class ExpertDistillConfig:
     """Randomisation terms of the distillation env (and of the checkpoint's env) fixed at nominal:
     "obs_noise" or a `RandomizationConfig` switch ("joint_damping", ...), as `dydex experts mix
     --off`: which term makes the teacher's labels hard to fit (benchmarks/label_fit.py)."""
+    feature_history: int = 6
+    """EnvConfig.history of the distillation env (and of the checkpoint's env): frames of f in the
+    catcher's observation (6: the paper's tau_f)."""
     noise_parts: tuple[str, ...] = ()
     """RandomizationConfig.obs_noise_parts of the distillation env (and of the checkpoint's env):
     the observation parts that get the per-step noise ("catcher.q", ...); empty: every part."""
@@ -221,6 +224,7 @@ class ExpertDistillConfig:
             action_filter=self.action_filter,
             thrower_history=self.thrower_history,
             catcher_history=self.catcher_history,
+            history=self.feature_history,
             averaged=self.averaged,
             average_weight=self.average_weight,
             command_obs=self.command_obs,
