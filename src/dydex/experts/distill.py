@@ -118,7 +118,8 @@ class ExpertDistillConfig:
     --off`: which term makes the teacher's labels hard to fit (benchmarks/label_fit.py)."""
     feature_history: int = 6
     """EnvConfig.history of the distillation env (and of the checkpoint's env): frames of f in the
-    catcher's observation (6: the paper's tau_f)."""
+    catcher's observation (6: the paper's tau_f). Measured (docs/results.md, study 23): 12 frames
+    gave a catcher student from nothing 825 of 864 against 832 with 6."""
     noise_parts: tuple[str, ...] = ()
     """RandomizationConfig.obs_noise_parts of the distillation env (and of the checkpoint's env):
     the observation parts that get the per-step noise ("catcher.q", ...); empty: every part."""
