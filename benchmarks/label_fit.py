@@ -46,24 +46,21 @@ def main() -> None:
 
     from dydex.envs.handover import HandoverEnv
     from dydex.eval.evaluate import load_agents, run_env_config
-    from dydex.experts.refit import dataset_file
+    from dydex.experts.refit import load_union
 
     # The observation layout does not depend on the feature source: no renderer is needed.
     env = HandoverEnv(run_env_config(args.checkpoint, num_envs=1, feature_source="geometric"))
     agents, _ = load_agents(args.checkpoint, env)
-    actor = agents[args.agent].actor
+    spec, actor = agents[args.agent].spec, agents[args.agent].actor
     rows = {}
     for path in args.datasets:
-        file = dataset_file(path)
-        with np.load(file) as data:
-            obs, label = data[f"{args.agent}_obs"], data[f"{args.agent}_label"]
-        if obs.shape[1] != actor.obs_norm.mean.shape[0]:
-            ap.error(
-                f"{file}: {args.agent} observations of size {obs.shape[1]}, the checkpoint reads "
-                f"{actor.obs_norm.mean.shape[0]}"
-            )
+        try:  # the dataset's sizes checked against the checkpoint's, as `dydex experts refit` does
+            data = load_union((path,), (args.agent,), {args.agent: spec.obs_dim}, {args.agent: spec.act_dim})
+        except (OSError, ValueError) as err:
+            ap.error(str(err))
+        obs, label = data[f"{args.agent}_obs"][0], data[f"{args.agent}_label"][0]
         with torch.no_grad():
-            pred = actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+            pred = actor(torch.as_tensor(obs)).numpy()
         rows[str(path)] = {"samples": len(obs)} | fit_figures(pred, label)
     print(f"| {args.checkpoint}, {args.agent} | samples | arm MSE | arm R^2 | hand MSE | hand R^2 |")
     print("|---|---|---|---|---|---|")

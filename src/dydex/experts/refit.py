@@ -169,7 +169,7 @@ class Refitter(DAgger):
                 self.student[a].load_state_dict(state)
         self.keep_norm = True  # the actors read the observations as their normalisers do
         self.optimizers = {
-            a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in AGENTS
+            a: torch.optim.Adam(self.student[a].actor.net.parameters(), lr=cfg.lr) for a in cfg.agents
         }
         widths = {a: self.student[a].spec.obs_dim for a in cfg.agents}
         actions = {a: self.student[a].spec.act_dim for a in cfg.agents}
