@@ -11,6 +11,7 @@ import pytest
 
 from dydex.deploy.runtime import Runtime
 from dydex.deploy.safety import SafetyConfig
+from dydex.envs.averages import track, visible_flags
 from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.eval.evaluate import PolicyPair, run_env_config
 
@@ -134,6 +135,7 @@ def test_the_default_run_config_is_read_not_assumed(exports):
     [
         dict(thrower_history=3),  # the thrower sees q_t, q_{t-1}, q_{t-2}
         dict(averaged=("thrower.q", "thrower.f", "catcher.p_target", "catcher.tau_f")),  # running averages
+        dict(averaged=("thrower.f", "catcher.tau_f"), average_weight=0.3, average_trend=0.05),  # trackers
         # the last filtered arm command, the catcher's expert acting through its filter
         dict(command_obs=("thrower", "catcher"), action_filter=(0.5, 0.35), invert_filter=("catcher",)),
     ],
@@ -180,7 +182,14 @@ def test_an_observation_with_memory_gets_the_envs_values(tmp_path, memory):
         assert q.size("q_prev") == 26
         np.testing.assert_allclose(rt.q_frames["thrower"].reshape(-1), q.read(obs["thrower"][0], "q_prev"))
     else:
-        assert set(rt.averages["catcher"]) == {"p_target", "tau_f"}
+        tracked = {p.split(".")[1] for p in memory["averaged"] if p.startswith("catcher.")}
+        assert set(rt.averages["catcher"]) == tracked
         # The runtime folded in the readings up to the last step; the env has this step's too.
-        m = 0.1 * q.read(obs["thrower"][0], "f") + 0.9 * rt.averages["thrower"]["f"]
-        np.testing.assert_allclose(m, q.read(obs["thrower"][0], "f_avg"), atol=1e-9)
+        w, b = memory.get("average_weight", 0.1), memory.get("average_trend", 0.0)
+        level, trend = rt.averages["thrower"]["f"]
+        f = q.read(obs["thrower"][0], "f")
+        m, v = track(level[None], trend[None], f[None], w, b, visible_flags("thrower", "f", 8))
+        np.testing.assert_allclose(m[0], q.read(obs["thrower"][0], "f_avg"), atol=1e-9)
+        if b > 0:
+            np.testing.assert_allclose(v[0], q.read(obs["thrower"][0], "f_vel"), atol=1e-9)
+            assert np.abs(v[0]).max() > 0  # the object moves in the image

@@ -181,6 +181,7 @@ def _agent_entry(env: Any, model: Any, agent: str) -> dict[str, Any]:
         "filter": float(env.cfg.action_filter[AGENTS.index(agent)]),
         "hold_hand": key_ctrl.tolist(),
         "average_weight": float(env.cfg.average_weight),
+        "average_trend": float(env.cfg.average_trend),
     }
 
 

@@ -26,7 +26,7 @@ from dydex.deploy import safety as S
 from dydex.deploy.manifest import Manifest, read_manifest
 
 OBS_PARTS = ("q", "p_target", "f", "tau_f", "q_prev", "arm_cmd") + tuple(
-    f"{p}_avg" for p in ("q", "p_target", "f", "tau_f")
+    f"{p}{s}" for p in ("q", "p_target", "f", "tau_f") for s in ("_avg", "_vel")
 )
 """Observation parts the runtime knows how to fill (`envs.layout`)."""
 
@@ -40,6 +40,20 @@ def session(path: str | Path, threads: int = 1):
     opts.inter_op_num_threads = 1
     opts.log_severity_level = 3
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+def _track(level: np.ndarray, trend: np.ndarray, seen: np.ndarray, w: float, b: float, part: str):
+    """One step of `envs.averages`' running average (b = 0) or alpha-beta tracker (b > 0) of one
+    part: a frame of f ("f", "tau_f": 8 entries, the last the visible flag) that comes into view or
+    leaves it restarts."""
+    if b == 0:
+        return w * seen + (1.0 - w) * level, trend
+    residual = seen - (level + trend)
+    new_level, new_trend = level + trend + w * residual, trend + b * residual
+    if part in ("f", "tau_f"):
+        flip = np.repeat((seen[7::8] > 0.5) != (level[7::8] > 0.5), 8)
+        new_level, new_trend = np.where(flip, seen, new_level), np.where(flip, 0.0, new_trend)
+    return new_level, new_trend
 
 
 @dataclass
@@ -127,9 +141,10 @@ class Runtime:
         self.last_velocity = {a: np.zeros(self.n_arm[a]) for a in self.agents}
         self.last_hand = {a: m.array(a, "hold_hand") for a in self.agents}
         self.last_q: dict[str, np.ndarray] | None = None
-        self.averages: dict[str, dict[str, np.ndarray]] = {a: {} for a in self.agents}
-        """Per agent, the running averages of its "<part>_avg" parts (`EnvConfig.averaged`), folded in
-        on every step the policy acts (a held step's readings are left out)."""
+        self.averages: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {a: {} for a in self.agents}
+        """Per agent, the running averages (and trends) of its "<part>_avg" ("<part>_vel") parts
+        (`EnvConfig.averaged`, `envs.averages`), folded in on every step the policy acts (a held
+        step's readings are left out)."""
         self.q_frames: dict[str, np.ndarray] = {}
         """Per agent whose observation has "q_prev" (`EnvConfig.thrower_history`): the joint readings
         of the previous steps, newest first. Shape: (frames, num_joints)."""
@@ -262,12 +277,16 @@ class Runtime:
             if a in self.q_frames:
                 values["q_prev"] = self.q_frames[a].reshape(-1)
             w = float(m.agent(a).get("average_weight", 0.1))
+            b = float(m.agent(a).get("average_trend", 0.0))
             for name in parts:
                 if name.endswith("_avg"):
                     base = name.removesuffix("_avg")
+                    seen = values[base]
                     prev = self.averages[a].get(base)
-                    value = values[base] if prev is None else w * values[base] + (1.0 - w) * prev
-                    self.averages[a][base] = values[name] = value
+                    zero = np.zeros_like(seen)
+                    level, trend = (seen, zero) if prev is None else _track(*prev, seen, w, b, base)
+                    self.averages[a][base] = (level, trend)
+                    values[name], values[f"{base}_vel"] = level, trend
             for name, (start, stop) in parts.items():
                 if name in values:
                     o[start:stop] = values[name]

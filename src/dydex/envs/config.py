@@ -177,6 +177,10 @@ class EnvConfig:
     paper's Eq. 2-3)."""
     average_weight: float = 0.1
     """w of the running averages, m_t = w o_t + (1 - w) m_{t-1}: in (0, 1]."""
+    average_trend: float = 0.0
+    """b of the averages' trend, in [0, 1): 0 keeps them running averages; b > 0 makes each an
+    alpha-beta tracker with gains (w, b) and appends its per-step velocity "<part>_vel"
+    (`envs.averages`)."""
     target_low: tuple[float, float, float] = (0.38, 0.12, 1.20)
     """Lower corner of the box p_target is sampled from (world, metres), in front of the catcher's palm."""
     target_high: tuple[float, float, float] = (0.48, 0.22, 1.30)
@@ -233,6 +237,8 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.history must be >= 1, got {self.history}")
         if not 0.0 < self.average_weight <= 1.0:
             raise ValueError(f"EnvConfig.average_weight must be in (0, 1], got {self.average_weight}")
+        if not 0.0 <= self.average_trend < 1.0:
+            raise ValueError(f"EnvConfig.average_trend must be in [0, 1), got {self.average_trend}")
         check_agents("EnvConfig.command_obs", self.command_obs)
         for name in ("thrower_history", "catcher_history"):
             if not 1 <= getattr(self, name) <= 16:

@@ -128,7 +128,7 @@ class HandoverEnv(BatchedMARLEnv):
         """Per group, the object's pose in the catcher's palm frame when held: (offset (3,),
         rotation (3, 3)), the thrower's grasp keyframe mirrored."""
         self.unstable_count = 0
-        self.joint_history = JointHistories(lay, n, cfg.average_weight)
+        self.joint_history = JointHistories(lay, n, cfg.average_weight, cfg.average_trend)
         """What the observations keep of earlier steps: frames of q, running averages."""
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:

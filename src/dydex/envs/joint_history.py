@@ -54,14 +54,17 @@ class JointHistories:
     """What the agents' observations keep of earlier steps: the `JointHistory` of every agent whose
     observation has frames of q, and the running averages (`envs.averages`). None: the paper's."""
 
-    def __init__(self, layout: EnvLayout, num_envs: int, average_weight: float = 0.1) -> None:
+    def __init__(
+        self, layout: EnvLayout, num_envs: int, average_weight: float = 0.1, average_trend: float = 0.0
+    ) -> None:
         self.agents = {a: JointHistory(layout, a, num_envs) for a in AGENTS if layout.joint_frames(a) > 1}
-        self.averages = ObservationAverages(layout, average_weight, num_envs)
+        self.averages = ObservationAverages(layout, average_weight, num_envs, average_trend)
         self.any = bool(self.agents or self.averages.entries)
         """Whether any observation keeps anything (else the env's state has no entry for it)."""
 
     def parts(self, agent: str) -> dict[str, np.ndarray]:
-        """The placeholder parts ("q_prev", "<part>_avg") of `agent`'s observation ({} if none)."""
+        """The placeholder parts ("q_prev", "<part>_avg", "<part>_vel") of `agent`'s observation ({} if
+        none)."""
         frames = {"q_prev": self.agents[agent].blank} if agent in self.agents else {}
         return frames | self.averages.parts(agent)
 

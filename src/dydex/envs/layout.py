@@ -180,12 +180,14 @@ def make_layout(
     catcher_history: int = 1,
     averaged: Sequence[str] = (),
     command: Sequence[str] = (),
+    trend: bool = False,
 ) -> EnvLayout:
     """The layouts for observed joint counts per agent (`RobotSpec`'s 7 arm + 6 actuated hand joints),
     the catcher's feature `history`, the feature dimension and the frames of q_throw in the thrower's
     observation (`thrower_history` > 1 appends "q_prev" = q_{t-1} ... q_{t-h+1}, newest first) and of
     q_catch in the catcher's (`catcher_history`, the same), then the running averages of the
-    `averaged` parts ("agent.part": "<part>_avg", same size), then for the agents in `command`
+    `averaged` parts ("agent.part": "<part>_avg", same size; with `trend` also "<part>_vel" after
+    them, `envs.averages`' tracker), then for the agents in `command`
     their last filtered arm command ("arm_cmd", one per arm joint). Ints apply to both agents."""
     q = joints if isinstance(joints, Mapping) else dict.fromkeys(AGENTS, int(joints))
     n_arm = arm if isinstance(arm, Mapping) else dict.fromkeys(AGENTS, int(arm))
@@ -213,7 +215,10 @@ def make_layout(
             )
         avg[agent] = avg.get(agent, ()) + (part,)
     for a, names in avg.items():
-        parts[a] += [(f"{p}_avg", dict(parts[a])[p]) for p in names]
+        sizes = dict(parts[a])
+        parts[a] += [(f"{p}_avg", sizes[p]) for p in names]
+        if trend:
+            parts[a] += [(f"{p}_vel", sizes[p]) for p in names]
     check_agents("make_layout command", command)
     for a in command:
         parts[a].append(("arm_cmd", n_arm[a]))
@@ -251,6 +256,7 @@ def layout_for(cfg: Any, robot: Any = None) -> EnvLayout:
         "catcher_history": cfg.catcher_history,
         "averaged": tuple(getattr(cfg, "averaged", ())),
         "command": tuple(getattr(cfg, "command_obs", ())),
+        "trend": getattr(cfg, "average_trend", 0.0) > 0,
     }
     if robot is None:
         return make_layout(history=cfg.history, **frames)

@@ -126,6 +126,9 @@ class ExpertDistillConfig:
     average_weight: float = 0.1
     """EnvConfig.average_weight of the distillation env (and of the checkpoint's env): w of the
     running averages, m_t = w o_t + (1 - w) m_{t-1}."""
+    average_trend: float = 0.0
+    """EnvConfig.average_trend of the distillation env (and of the checkpoint's env): b > 0 makes the
+    averages alpha-beta trackers with gains (w, b) and shows their velocities too."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's. With
     `init_from`, the sizes of that checkpoint's networks instead (a `dydex merge` pair's too)."""
@@ -228,6 +231,7 @@ class ExpertDistillConfig:
             history=self.feature_history,
             averaged=self.averaged,
             average_weight=self.average_weight,
+            average_trend=self.average_trend,
             command_obs=self.command_obs,
             randomization=RandomizationConfig(
                 enabled=self.randomization, feature_noise=self.feature_noise, obs_noise_parts=self.noise_parts

@@ -242,6 +242,7 @@ WARM_ENV_FIELDS = (
     "averaged",
     "command_obs",
     "average_weight",
+    "average_trend",
 )
 """The env settings a warm start takes from the run that made its checkpoint: what its actors see
 and the arm filter they act through."""
