@@ -125,3 +125,38 @@ def test_a_catcher_that_reads_other_features_is_named(tmp_path):
     ):
         pair(PairConfig(thrower=tmp_path / "thrower", catcher=tmp_path / "other", out=tmp_path / "bad"))
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_catcher_that_tracks_its_features_beside_a_thrower_that_does_not(tmp_path):
+    env = run_env_config(GEOMETRIC)
+    assert env.averaged == ()
+    _run(tmp_path / "thrower", env, seed=0)
+    tracked = dataclasses.replace(env, averaged=("catcher.tau_f",), average_weight=0.3, average_trend=0.05)
+    catcher = _run(tmp_path / "catcher", tracked, seed=1)
+    pair(PairConfig(thrower=tmp_path / "thrower", catcher=tmp_path / "catcher", out=tmp_path / "pair"))
+    paired_env = run_env_config(tmp_path / "pair")
+    assert (paired_env.averaged, paired_env.average_weight, paired_env.average_trend) == (
+        ("catcher.tau_f",),
+        0.3,
+        0.05,
+    )
+    layout = layout_for(paired_env)
+    assert layout.obs["catcher"].names == ("q", "p_target", "tau_f", "tau_f_avg", "tau_f_vel")
+    assert layout.obs["thrower"] == layout_for(env).obs["thrower"]
+    blob = torch.load(tmp_path / "pair" / "checkpoint.pt", weights_only=False)["agents"]
+    spec = AgentSpec("catcher", layout.obs["catcher"].dim, layout.action["catcher"].dim, layout.state.dim)
+    paired = Agent(spec, MAPPOConfig(**network_sizes(tmp_path / "pair")))
+    paired.load_state_dict(blob["catcher"])
+    torch.manual_seed(3)
+    obs = _near(catcher["catcher"].actor.obs_norm, 16)
+    with torch.no_grad():
+        torch.testing.assert_close(paired.actor(obs), catcher["catcher"].actor(obs))
+    # A thrower that averages its own parts with another weight cannot share the pair's one env.
+    _run(
+        tmp_path / "avg_thrower",
+        dataclasses.replace(env, averaged=("thrower.f",), average_weight=0.5),
+        seed=2,
+    )
+    with pytest.raises(ValueError, match=r"PairConfig: the thrower averages \['thrower.f'\] and the catcher"):
+        pair(PairConfig(thrower=tmp_path / "avg_thrower", catcher=tmp_path / "catcher", out=tmp_path / "bad"))
+    assert not (tmp_path / "bad").exists()

@@ -5,8 +5,9 @@
 Used to train one agent on the other's behaviour (`experts distill --student-only thrower
 --init-from runs/paired/checkpoint.pt`) and to evaluate the two together. The pair's env is the
 thrower's (its config.json: feature source, filters, randomisation) with the catcher's frames of
-q (`EnvConfig.catcher_history`), so a catcher that sees four frames sits beside a thrower trained
-with one. Each actor must read its own observation there exactly as in its own run; each critic
+q (`EnvConfig.catcher_history`) and its averaged parts (`EnvConfig.averaged`, with their weight
+and trend), so a catcher that sees four frames or tracks tau_f sits beside a thrower trained
+without. Each actor must read its own observation there exactly as in its own run; each critic
 reads the pair's state, whose parts its own state lacked (the other agent's extra frames) enter
 its first layer with weight 0 and its normaliser with the other agent's statistics of them, so
 every value is the one its own critic gives on its own state.
@@ -23,12 +24,14 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from dydex.checkpoints import pack_blocks
 from dydex.envs.layout import AGENTS, Layout
 from dydex.policies.ensemble import inner_layers, member_count, write_run
+from dydex.serialize import to_jsonable
 
 __all__ = ["PairConfig", "pair", "widen_critic"]
 
@@ -39,7 +42,7 @@ class PairConfig:
 
     thrower: Path = Path("checkpoints/mappo_cpu_geometric")
     """The checkpoint (or run directory) whose thrower the pair acts with; its config.json (its
-    env, with the catcher's `catcher_history`) is the pair's."""
+    env, with the catcher's frames of q and averaged parts) is the pair's."""
     catcher: Path = Path("checkpoints/mappo_cpu_geometric")
     """The checkpoint whose catcher the pair acts with: the same algorithm, the same action layout,
     and its observation as it reads it in the thrower's env."""
@@ -82,6 +85,25 @@ def widen_critic(state: dict, own: Layout, other: dict, other_layout: Layout, ta
     return new
 
 
+def _catcher_memory(thrower: Any, catcher: Any) -> dict[str, Any]:
+    """The env fields the pair's env (the thrower's) takes from the catcher's: its frames of q and
+    its averaged parts ("catcher.*", `EnvConfig.averaged`) with their weight and trend, beside the
+    thrower's own. Two runs that both average, with other weights or trends, cannot pair."""
+    mine = tuple(p for p in thrower.averaged if p.startswith("thrower."))
+    theirs = tuple(p for p in catcher.averaged if p.startswith("catcher."))
+    memory: dict[str, Any] = {"catcher_history": catcher.catcher_history, "averaged": mine + theirs}
+    if theirs:
+        gains = {k: getattr(catcher, k) for k in ("average_weight", "average_trend")}
+        if mine and gains != {k: getattr(thrower, k) for k in gains}:
+            raise ValueError(
+                f"PairConfig: the thrower averages {list(mine)} and the catcher {list(theirs)} with other "
+                f"average_weight / average_trend ({[getattr(thrower, k) for k in gains]} against "
+                f"{list(gains.values())}); one env has one of each"
+            )
+        memory |= gains
+    return memory
+
+
 def pair(cfg: PairConfig) -> Path:
     """Write the pair; return its run directory (module doc)."""
     from dydex.checkpoints import load, require_keys
@@ -91,8 +113,8 @@ def pair(cfg: PairConfig) -> Path:
     files = {a: checkpoint_file(Path(getattr(cfg, a))) for a in AGENTS}
     configs = {a: run_config(f) for a, f in files.items()}
     own = {a: layout_for(run_env_config(f)) for a, f in files.items()}
-    catcher_history = own["catcher"].catcher_history
-    env = dataclasses.replace(run_env_config(files["thrower"]), catcher_history=catcher_history)
+    memory = _catcher_memory(run_env_config(files["thrower"]), run_env_config(files["catcher"]))
+    env = dataclasses.replace(run_env_config(files["thrower"]), **memory)
     target = layout_for(env)
     for a in AGENTS:
         checks = [("observations", own[a].obs[a].spans(), target.obs[a].spans())]
@@ -134,7 +156,7 @@ def pair(cfg: PairConfig) -> Path:
             "kept": [b for b in files if b != a],
         }
     thrower = configs["thrower"]
-    config = thrower | {"env": thrower["env"] | {"catcher_history": catcher_history}}  # write_run copies it
+    config = thrower | {"env": thrower["env"] | to_jsonable(memory)}  # write_run copies it
     out = Path(cfg.out)
     profile = f"thrower of {files['thrower']}, catcher of {files['catcher']}"
     write_run(out, agents, config, widths, widths["catcher"], profile, record)
