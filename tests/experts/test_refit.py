@@ -118,3 +118,25 @@ def test_refit_with_hidden_starts_fresh_networks_that_read_as_the_start(runs, tm
     assert torch.isfinite(agents["catcher"].actor(obs)).all()
     with pytest.raises(ValueError, match="RefitConfig.hidden"):
         RefitConfig(datasets=(a,), init_from=a, hidden=(0, 8))
+
+
+def test_label_fit_figures_against_hand_computed_values():
+    # benchmarks/label_fit.py: a student whose arm commands are its teacher's deviations halved.
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "benchmarks" / "label_fit.py"
+    spec = importlib.util.spec_from_file_location("label_fit", path)
+    label_fit = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(label_fit)
+    label = np.zeros((4, 13))
+    label[:, :7] = np.array([[1.0], [-1.0], [3.0], [-3.0]])  # mean 0, variance 5 per arm entry
+    label[:, 7:] = 0.2
+    pred = label.copy()
+    pred[:, :7] *= 0.5
+    pred[:, 7:] = 0.3
+    fig = label_fit.fit_figures(pred, label)
+    # arm: squared errors 0.25, 0.25, 2.25, 2.25 per entry -> MSE 1.25; SSE / SST = 5 / 20; slope 0.5
+    np.testing.assert_allclose([fig["arm_mse"], fig["arm_r2"], fig["arm_gain"]], [1.25, 0.75, 0.5])
+    # hand: a constant label (no variance) and an offset of 0.1 -> MSE 0.01, gain 0
+    np.testing.assert_allclose([fig["hand_mse"], fig["hand_gain"]], [0.01, 0.0], atol=1e-12)
