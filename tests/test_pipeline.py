@@ -52,7 +52,9 @@ def _cfg(out) -> PipelineConfig:
             objects="cube", num_envs=2, rounds=1, steps_per_round=6, epochs=1, minibatch_size=8
         ),
         rgb_chain_objects="cube",
-        rgb_catcher_prior=ExpertDistillConfig(**small, thrower=thrower, agents=("catcher",)),
+        rgb_catcher_prior=ExpertDistillConfig(
+            **small, thrower=thrower, agents=("catcher",), averaged=("catcher.tau_f",), average_trend=0.05
+        ),
     )
 
 
@@ -189,6 +191,12 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
         r["distill"]["student_only"] == ["thrower"] and r["env"]["feature_source"] == "rgb" for r in runs
     )
     assert all(r["env"]["action_filter"] == [0.5, 0.35] for r in runs)
+    # The passes read as the prior does: its tracked tau_f, with its gains.
+    assert all(
+        (r["env"]["averaged"], r["env"]["average_weight"], r["env"]["average_trend"])
+        == (["catcher.tau_f"], 0.1, 0.05)
+        for r in runs + [prior]
+    )
     final = json.loads((tmp_path / "rgb_catcher" / "config.json").read_text())["merge"]
     assert final["members"] == [str(p / "checkpoint.pt") for p in passes] and final["kept"] == ["thrower"]
     assert rgb_pair(cfg) == "rgb_catcher" and rgb_pair(dataclasses.replace(cfg, stages=("eval",))) == "rgb"

@@ -285,6 +285,11 @@ def rgb_teachers(cfg: PipelineConfig) -> list[tuple[Path, tuple[Path, ...]]]:
     return [(pick[m[0]], tuple(pick[k] for k in m[1:])) for m in cfg.rgb_students]
 
 
+PRIOR_MEMORY = ("catcher_history", "averaged", "average_weight", "average_trend")
+"""What the rgb_catcher stage's passes take from its prior: what the catcher's observation keeps of
+earlier steps (frames of q, averaged or tracked parts), so that they read as the prior does."""
+
+
 def stage_rgb_catcher(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
     from dydex.policies.ensemble import MergeConfig, merge
@@ -301,7 +306,7 @@ def stage_rgb_catcher(cfg: PipelineConfig, out: Path) -> None:
                 cfg.catcher,
                 feature_source="rgb",
                 objects=cfg.rgb_chain_objects,
-                catcher_history=cfg.rgb_catcher_prior.catcher_history,
+                **{k: getattr(cfg.rgb_catcher_prior, k) for k in PRIOR_MEMORY},
                 student_only=("thrower",),
                 init_from=paired / "checkpoint.pt",
                 out=run,
