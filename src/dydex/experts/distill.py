@@ -128,7 +128,10 @@ class ExpertDistillConfig:
     running averages, m_t = w o_t + (1 - w) m_{t-1}."""
     average_trend: float = 0.0
     """EnvConfig.average_trend of the distillation env (and of the checkpoint's env): b > 0 makes the
-    averages alpha-beta trackers with gains (w, b) and shows their velocities too."""
+    averages alpha-beta trackers with gains (w, b) and shows their velocities too. Measured
+    (docs/results.md, study 24): tracking catcher.q and catcher.tau_f (w 0.3, b 0.05) halves a
+    catcher student's arm error on its labels and leaves its handovers where they were (832.7
+    against 829.3 of 864 over three training seeds)."""
     hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden sizes of the student's actors (and critics): the cpu training profile's. With
     `init_from`, the sizes of that checkpoint's networks instead (a `dydex merge` pair's too)."""
