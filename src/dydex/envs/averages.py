@@ -56,19 +56,17 @@ class ObservationAverages:
     def __init__(self, layout: EnvLayout, weight: float, num_envs: int, trend: float = 0.0) -> None:
         self.weight, self.trend = weight, trend
         self.entries = []
+        self.blank: dict[str, dict[str, np.ndarray]] = {a: {} for a in AGENTS}
         for a in AGENTS:
             obs = layout.obs[a]
             for p in layout.averaged.get(a, ()):
                 vel = (obs[f"{p}_vel"], layout.state[f"{a}.{p}_vel"]) if trend > 0 else None
                 flags = visible_flags(a, p, obs.size(p))
                 self.entries.append((a, obs[p], obs[f"{p}_avg"], layout.state[f"{a}.{p}_avg"], vel, flags))
+                for name in (f"{p}_avg", f"{p}_vel") if trend > 0 else (f"{p}_avg",):
+                    self.blank[a][name] = np.zeros((num_envs, obs.size(p)))
         self.value = [np.zeros((num_envs, src.stop - src.start)) for _, src, *_ in self.entries]
         self.rate = [np.zeros_like(v) for v in self.value]
-        self.blank = {a: {} for a in AGENTS}
-        for a in AGENTS:
-            for p in layout.averaged.get(a, ()):
-                names = (f"{p}_avg", f"{p}_vel") if trend > 0 else (f"{p}_avg",)
-                self.blank[a] |= {k: np.zeros((num_envs, layout.obs[a].size(p))) for k in names}
 
     def parts(self, agent: str) -> dict[str, np.ndarray]:
         """The placeholder "<part>_avg" (and "<part>_vel") parts of `agent`'s observation ({} if none)."""

@@ -40,7 +40,7 @@ from dydex.envs.layout import check_agents
 from dydex.envs.privileged import PrivilegedState
 from dydex.experts.catcher import ScriptedCatcherConfig
 from dydex.experts.pair import ExpertPair
-from dydex.rl.config import MAPPOConfig, TrainConfig
+from dydex.rl.config import MAPPOConfig, TrainConfig, check_lr_schedule
 from dydex.rl.distill import DAgger
 from dydex.rl.mappo import Agent, AgentSpec
 from dydex.serialize import to_jsonable
@@ -185,11 +185,7 @@ class ExpertDistillConfig:
                 f"ExpertDistillConfig.beta_decay must be two values in [0, 1] (thrower, catcher), "
                 f"got {self.beta_decay}"
             )
-        if not 0 < self.lr_final <= self.lr:
-            raise ValueError(
-                f"ExpertDistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr, "
-                f"got lr {self.lr}, lr_final {self.lr_final}"
-            )
+        check_lr_schedule("ExpertDistillConfig", self.lr, self.lr_final)
         if self.time_budget_s < 0:
             raise ValueError(f"ExpertDistillConfig.time_budget_s must be >= 0, got {self.time_budget_s}")
         if not self.agents or set(self.agents) - set(AGENTS):

@@ -28,6 +28,7 @@ import torch
 
 from dydex.envs.handover import AGENTS
 from dydex.envs.layout import check_agents
+from dydex.rl.config import check_lr_schedule
 from dydex.rl.distill import DAgger
 
 __all__ = ["RefitConfig", "refit"]
@@ -72,11 +73,7 @@ class RefitConfig:
         for name in ("epochs", "minibatch_size", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"RefitConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if not 0 < self.lr_final <= self.lr:
-            raise ValueError(
-                f"RefitConfig.lr and lr_final must satisfy 0 < lr_final <= lr, got lr {self.lr}, "
-                f"lr_final {self.lr_final}"
-            )
+        check_lr_schedule("RefitConfig", self.lr, self.lr_final)
         if self.seed < 0:
             raise ValueError(f"RefitConfig.seed must be >= 0, got {self.seed}")
         if self.hidden is not None and (not self.hidden or min(self.hidden) < 1):

@@ -33,6 +33,7 @@ from dydex.demos.scripted import ScriptedThrower, ScriptedThrowerConfig
 from dydex.demos.thrower_config import teacher_config
 from dydex.envs.layout import DEFAULT_LAYOUT
 from dydex.policies.human import ACTION_DIM, CHECKPOINT, CONFIG, OBS_DIM, HumanPolicy, HumanPolicyConfig
+from dydex.rl.config import check_lr_schedule
 from dydex.rl.distill import round_schedule
 from dydex.runs import RunLogger, atomic_save, atomic_write
 from dydex.serialize import to_jsonable, write_json
@@ -113,11 +114,7 @@ class BCDaggerConfig:
                 raise ValueError(f"BCDaggerConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError(f"BCDaggerConfig.beta_decay must be in [0, 1], got {self.beta_decay}")
-        if not 0 < self.lr_final <= self.lr:
-            raise ValueError(
-                f"BCDaggerConfig.lr and lr_final must satisfy 0 < lr_final <= lr, "
-                f"got lr {self.lr}, lr_final {self.lr_final}"
-            )
+        check_lr_schedule("BCDaggerConfig", self.lr, self.lr_final)
         if self.input_noise < 0:
             raise ValueError(f"BCDaggerConfig.input_noise must be >= 0, got {self.input_noise}")
         if self.time_budget_s < 0:

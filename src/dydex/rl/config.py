@@ -20,6 +20,7 @@ __all__ = [
     "PROFILES",
     "MAPPOConfig",
     "TrainConfig",
+    "check_lr_schedule",
     "from_jsonable",
     "load_run_config",
     "resume_changes",
@@ -27,6 +28,15 @@ __all__ = [
 
 ALGOS = algorithm_names()
 """The registered learners (`rl.algorithm.ALGORITHMS`) when this module was imported."""
+
+
+def check_lr_schedule(owner: str, lr: float, lr_final: float) -> None:
+    """A ValueError naming `owner`'s lr and lr_final unless 0 < lr_final <= lr (the cosine decay of
+    `rl.distill.round_schedule`)."""
+    if not 0 < lr_final <= lr:
+        raise ValueError(
+            f"{owner}.lr and lr_final must satisfy 0 < lr_final <= lr, got lr {lr}, lr_final {lr_final}"
+        )
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from dydex.envs.handover import AGENTS, HandoverEnv
+from dydex.rl.config import check_lr_schedule
 from dydex.runs import RunLogger, atomic_write, save_checkpoint
 from dydex.serialize import to_jsonable, write_json
 
@@ -100,11 +101,7 @@ class DistillConfig:
                 raise ValueError(f"DistillConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.beta_decay <= 1.0:
             raise ValueError(f"DistillConfig.beta_decay must be in [0, 1], got {self.beta_decay}")
-        if not 0 < self.lr_final <= self.lr:
-            raise ValueError(
-                f"DistillConfig.lr and lr_final must satisfy 0 < lr_final <= lr, got lr {self.lr}, "
-                f"lr_final {self.lr_final}"
-            )
+        check_lr_schedule("DistillConfig", self.lr, self.lr_final)
         if self.student_init is not None and not Path(self.student_init).exists():
             raise ValueError(f"DistillConfig.student_init: no such checkpoint {self.student_init}")
         if self.time_budget_s < 0:
