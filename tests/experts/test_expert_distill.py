@@ -414,3 +414,27 @@ def test_off_fixes_randomisation_terms_of_the_distillation_env(tmp_path):
     assert _expert_cfg(tmp_path, 1, feature_history=12).env_config().history == 12
     with pytest.raises(ValueError, match="ExpertDistillConfig.off"):
         _expert_cfg(tmp_path, 1, off=("gravity",))
+
+
+def test_lost_weight_weighs_the_samples_of_an_episode_the_student_catcher_lost(tmp_path):
+    d = ExpertDistiller(_expert_cfg(tmp_path, 1, agents=("catcher",), lost_weight=4.0))
+    step, calls = d.env.step, []
+
+    def step_ending_env0_lost_at_the_fifth(actions):  # the env's own episode goes on; the log ends one
+        out = step(actions)
+        calls.append(1)
+        info = dict(out[4], done=np.array([len(calls) == 5, False]), success=np.zeros(2, bool))
+        return (*out[:4], info)
+
+    d.env.step = step_ending_env0_lost_at_the_fifth
+    d.start_round()
+    stats = d.collect({"thrower": 1.0, "catcher": 0.0})  # the catcher's student acts throughout
+    w = np.stack(d.data["catcher_weight"])
+    assert w.shape == (12, 2)
+    np.testing.assert_array_equal(w[:5, 0], 4.0)  # the lost episode's five samples
+    np.testing.assert_array_equal(w[5:, 0], 1.0)  # the next episode's, not (yet) lost
+    np.testing.assert_array_equal(w[:, 1], 1.0)
+    np.testing.assert_array_equal(np.stack(d.data["thrower_weight"]), 1.0)  # the thrower does not learn
+    assert stats["student_lost"] == 1 and stats["gap_lost"] > 0 and np.isnan(stats["gap_held"])
+    with pytest.raises(ValueError, match="ExpertDistillConfig.lost_weight must be > 0"):
+        _expert_cfg(tmp_path, 1, lost_weight=0.0)

@@ -160,6 +160,11 @@ class ExpertDistillConfig:
     privileged thrower 96.1 / 94.7 % (seeds 11 / 12) against 96.1 / 94.0 % without it."""
     catch_window: float = 0.3
     """Seconds after the privileged catcher's first contact that `catch_weight` still applies."""
+    lost_weight: float = 1.0
+    """Weight in the fit of the samples of the episodes the learning students acted in throughout and
+    lost, multiplied into their other weights once the episode ends (`rl.outcomes`; 1: the plain
+    fit). progress.csv logs, per round, those episodes (`student_lost`) and the students' mean
+    squared gap to the labels in lost and in held episodes (`gap_lost`, `gap_held`)."""
     init_from: Path | None = None
     """A checkpoint (`checkpoint.pt`) whose actors and normalisers start the student (None: fresh)."""
     student_only: tuple[str, ...] = ()
@@ -214,7 +219,7 @@ class ExpertDistillConfig:
         if not self.init_std > 0:
             raise ValueError(f"ExpertDistillConfig.init_std must be > 0, got {self.init_std}")
         RandomizationConfig().without(self.off, "ExpertDistillConfig.off")
-        for name in ("catch_weight", "catch_window"):
+        for name in ("catch_weight", "catch_window", "lost_weight"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ExpertDistillConfig.{name} must be > 0, got {getattr(self, name)}")
 

@@ -33,6 +33,7 @@ import torch
 
 from dydex.envs.handover import AGENTS, HandoverEnv
 from dydex.rl.config import check_lr_schedule
+from dydex.rl.outcomes import EpisodeOutcomes
 from dydex.runs import RunLogger, atomic_write, save_checkpoint
 from dydex.serialize import to_jsonable, write_json
 
@@ -180,7 +181,8 @@ class DAgger:
 
     def collect(self, beta: float | dict[str, float]) -> dict[str, float]:
         """Roll out one round; aggregate (student obs, teacher label). Returns episode statistics:
-        all episodes, and those in which the student acted throughout (`student_success_rate`)."""
+        all episodes, and those in which the student acted throughout (`student_success_rate`), and
+        what those came to (`rl.outcomes`: lost ones weighed by `cfg.lost_weight` where it is set)."""
         env = self.env
         learners = getattr(self.cfg, "agents", AGENTS)
         student_only = getattr(self.cfg, "student_only", ())
@@ -191,43 +193,42 @@ class DAgger:
             coin = self.rng.random(env.num_envs) < b
             follow |= dict.fromkeys(names, coin)
         episodes = hits = successes = student_episodes = student_successes = 0
+        taught = [a for a in learners if a not in student_only]
+        outcomes = EpisodeOutcomes(self.data, taught, env.num_envs, getattr(self.cfg, "lost_weight", 1.0))
         for _ in range(self.cfg.steps_per_round):
             own = env.last_obs
             labels = self.labels()
             weights = self.sample_weights() or {}
             teacher = self.teacher_actions(labels)
-            actions = {}
+            actions, gaps = {}, []
             with torch.no_grad():
                 for a in AGENTS:
                     mine = self.student[a].actor(torch.as_tensor(own[a], dtype=torch.float32)).numpy()
+                    gaps += [mine - labels[a]] if a in taught else []
                     self.data[f"{a}_obs"].append(own[a].astype(np.float32))
                     self.data[f"{a}_label"].append(labels[a].astype(np.float32))
                     self.data[f"{a}_weight"].append(weights.get(a, np.ones(env.num_envs)).astype(np.float32))
                     teacher_acts = (follow[a][:, None] | (a not in learners)) & (a not in student_only)
                     teacher_acts = self.teacher_acts(a, teacher_acts)
                     actions[a] = np.where(teacher_acts, teacher[a], mine).astype(np.float64)
+            outcomes.record(gaps)
             _, _, _, _, info = env.step(actions)
             done = info["done"]
             if done.any():
                 episodes += int(done.sum())
                 hits += int(info["hit"][done].sum())
                 successes += int(info["success"][done].sum())
-                by_students = done & ~np.any([follow[a] for a in learners if a not in student_only], axis=0)
+                by_students = done & ~np.any([follow[a] for a in taught], axis=0)
                 student_episodes += int(by_students.sum())
                 student_successes += int(info["success"][by_students].sum())
+                outcomes.finish(done, by_students, info["success"])
                 # A finished env draws its next followers for the new episode.
                 for names, b in groups:
                     follow[names[0]][done] = self.rng.random(int(done.sum())) < b
-        n = max(episodes, 1)
-        return {
-            "episodes": episodes,
-            "hit_rate": hits / n,
-            "success_rate": successes / n,
-            "student_episodes": student_episodes,
-            "student_success_rate": (
-                student_successes / student_episodes if student_episodes else float("nan")
-            ),
-        }
+        n, ns = max(episodes, 1), student_episodes
+        rates = {"hit_rate": hits / n, "success_rate": successes / n, "student_episodes": ns}
+        rates["student_success_rate"] = student_successes / ns if ns else float("nan")
+        return {"episodes": episodes} | rates | outcomes.stats()
 
     def teacher_acts(self, agent: str, mask: np.ndarray) -> np.ndarray:
         """Hook: where `agent`'s teacher acts on this step, given the round's coins (`mask`,
