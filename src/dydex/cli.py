@@ -16,6 +16,7 @@ dydex eval --checkpoint checkpoints/mappo_cpu_geometric --objects train --episod
 dydex merge --checkpoints runs/a runs/b runs/c --out runs/merged   # one checkpoint: their mean action
 dydex split --checkpoint runs/merged --out runs/split   # and back: runs/split/member<k>
 dydex pair --thrower runs/a --catcher runs/b --out runs/ab   # a's thrower, b's catcher
+dydex scale --checkpoint runs/ab --about runs/pass --scale 0.9 --out runs/abs   # its arm commands x 0.9
 dydex export --checkpoint checkpoints/mappo_rgb --out out/export/mappo_rgb   # ONNX + manifest.json
 dydex deploy sim --export out/export/mappo_rgb --episodes 20 --eval          # the runtime drives the sim
 
@@ -64,6 +65,7 @@ from dydex.policies.ensemble import MergeConfig, SplitConfig, merge, split
 from dydex.policies.human import BCEvalConfig, BCTrainConfig, eval_bc, train_bc
 from dydex.policies.human_dagger import BCDaggerConfig, dagger_bc
 from dydex.policies.pairing import PairConfig, pair
+from dydex.policies.scaling import ScaleConfig, scale
 from dydex.rl.distill import DistillConfig, distill
 from dydex.vision.figure import ThrowGridConfig, throw_grid
 from dydex.vision.pretrain import PretrainConfig, VisionEvalConfig, pretrain
@@ -81,6 +83,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "merge": (MergeConfig, merge),
     "split": (SplitConfig, split),
     "pair": (PairConfig, pair),
+    "scale": (ScaleConfig, scale),
     "plot curves": (CurvesConfig, curves),
     "plot sweep": (SweepConfig, sweep),
     "plot trajectories": (TrajectoriesConfig, trajectories),

@@ -140,30 +140,3 @@ def test_label_fit_figures_against_hand_computed_values():
     np.testing.assert_allclose([fig["arm_mse"], fig["arm_r2"], fig["arm_gain"]], [1.25, 0.75, 0.5])
     # hand: a constant label (no variance) and an offset of 0.1 -> MSE 0.01, gain 0
     np.testing.assert_allclose([fig["hand_mse"], fig["hand_gain"]], [0.01, 0.0], atol=1e-12)
-
-
-def test_command_scale_scales_the_arm_outputs_about_the_mean_and_keeps_the_hand():
-    # benchmarks/command_scale.py: out' = m + s (out - m) on the first 7 entries, the rest as they were.
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[2] / "benchmarks" / "command_scale.py"
-    spec = importlib.util.spec_from_file_location("command_scale", path)
-    command_scale = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(command_scale)
-    torch.manual_seed(0)
-    net = torch.nn.Sequential(torch.nn.Linear(5, 8), torch.nn.ELU(), torch.nn.Linear(8, 13))
-    state = {f"actor.net.{k}": v.clone() for k, v in net.state_dict().items()}
-    assert command_scale.last_layer(state) == "actor.net.2"
-    mean = torch.arange(7, dtype=torch.float32) / 10
-    scaled = command_scale.scale_arm(state, 1.5, mean)
-    x = torch.randn(4, 5)
-    before = net(x)
-    net.load_state_dict({k[len("actor.net.") :]: v for k, v in scaled.items()})
-    after = net(x)
-    torch.testing.assert_close(after[:, :7], mean + 1.5 * (before[:, :7] - mean))
-    torch.testing.assert_close(after[:, 7:], before[:, 7:])
-    torch.testing.assert_close(net[0].weight, state["actor.net.0.weight"], rtol=0, atol=0)  # kept
-    torch.testing.assert_close(
-        state["actor.net.2.weight"], net[2].weight / torch.ones(13, 1).index_fill(0, torch.arange(7), 1.5)
-    )
