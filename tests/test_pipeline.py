@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from dydex.demos.scripted import ScriptedThrowerConfig
@@ -55,6 +56,7 @@ def _cfg(out) -> PipelineConfig:
         rgb_catcher_prior=ExpertDistillConfig(
             **small, thrower=thrower, agents=("catcher",), averaged=("catcher.tau_f",), average_trend=0.05
         ),
+        rgb_catcher_arm_scale=0.9,
     )
 
 
@@ -197,8 +199,15 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
         == (["catcher.tau_f"], 0.1, 0.05)
         for r in runs + [prior]
     )
-    final = json.loads((tmp_path / "rgb_catcher" / "config.json").read_text())["merge"]
-    assert final["members"] == [str(p / "checkpoint.pt") for p in passes] and final["kept"] == ["thrower"]
+    merged = json.loads((tmp_path / "rgb_catcher_merge" / "config.json").read_text())["merge"]
+    assert merged["members"] == [str(p / "checkpoint.pt") for p in passes] and merged["kept"] == ["thrower"]
+    # OUT/rgb_catcher: the merge with its catcher's arm commands x 0.9 about the first pass's labels' mean
+    final = json.loads((tmp_path / "rgb_catcher" / "config.json").read_text())
+    assert (
+        final["merge"] == merged and final["scale"]["scale"] == 0.9 and final["scale"]["agent"] == "catcher"
+    )
+    arm = np.load(passes[0] / "dataset.npz")["catcher_label"][:, :7].mean(0)
+    np.testing.assert_allclose(final["scale"]["mean"], arm, rtol=1e-6)
     assert rgb_pair(cfg) == "rgb_catcher" and rgb_pair(dataclasses.replace(cfg, stages=("eval",))) == "rgb"
     assert rgb_pair(dataclasses.replace(cfg, rgb_pair="rgb")) == "rgb"
     assert json.loads((tmp_path / "pi_star" / "bc_eval.json").read_text())["randomize"] is True
@@ -239,6 +248,8 @@ def test_priors_are_distilled_on_each_object_set(tmp_path):
         PipelineConfig(out=tmp_path, rgb_chain_seeds=(-1,))
     with pytest.raises(ValueError, match=r"PipelineConfig.rgb_catcher_seeds must be one or more seeds >= 0"):
         PipelineConfig(out=tmp_path, rgb_catcher_seeds=())
+    with pytest.raises(ValueError, match=r"PipelineConfig.rgb_catcher_arm_scale must be in \(0, 2\]"):
+        PipelineConfig(out=tmp_path, rgb_catcher_arm_scale=0.0)
     with pytest.raises(ValueError, match="PipelineConfig.rgb_pair must be 'rgb' or 'rgb_catcher', got 'cat'"):
         PipelineConfig(out=tmp_path, rgb_pair="cat")
     with pytest.raises(ValueError, match=r"PipelineConfig.mappo_desired_kl must be >= 0, got -0.1"):

@@ -39,7 +39,9 @@ Stages, each a library call of its own command, in `OUT/<stage>`:
                 thrower (OUT/rgb_catcher_pair), passes from that pair distilled from the privileged
                 catcher in rgb mode on the RGB thrower's throws (`rgb_catcher_seeds`, the catcher
                 stage's settings, `--objects train`; OUT/rgb_catcher_pass<k>), and their merge:
-                OUT/rgb_catcher, the RGB pair (`rgb_pair`)
+                OUT/rgb_catcher, the RGB pair (`rgb_pair`); with `rgb_catcher_arm_scale` other
+                than 1 the merge is OUT/rgb_catcher_merge and OUT/rgb_catcher its copy with the
+                catcher's arm commands scaled (`dydex scale`)
     eval        `dydex eval` of the geometric pair (`geometric`) and of the RGB pair (`rgb_pair`),
                 training and unseen objects
 
@@ -294,12 +296,16 @@ def stage_rgb_catcher(cfg: PipelineConfig, out: Path) -> None:
     from dydex.experts.distill import distill_experts
     from dydex.policies.ensemble import MergeConfig, merge
     from dydex.policies.pairing import PairConfig, pair
+    from dydex.policies.scaling import ScaleConfig, scale
 
     prior, paired = cfg.out / "rgb_catcher_prior", cfg.out / "rgb_catcher_pair"
     distill_experts(dataclasses.replace(cfg.rgb_catcher_prior, out=prior, seed=cfg.seed))
     if not (paired / "checkpoint.pt").is_file():
         pair(PairConfig(thrower=cfg.out / "rgb", catcher=prior, out=paired))
+    scaled = cfg.rgb_catcher_arm_scale != 1.0
     runs = member_runs(cfg, "rgb_catcher", len(cfg.rgb_catcher_seeds))
+    if scaled and len(runs) == 1:
+        runs = [cfg.out / "rgb_catcher_pass1"]  # OUT/rgb_catcher is its scaled copy
     for run, seed in zip(runs, cfg.rgb_catcher_seeds, strict=True):
         distill_experts(
             dataclasses.replace(
@@ -313,8 +319,12 @@ def stage_rgb_catcher(cfg: PipelineConfig, out: Path) -> None:
                 seed=cfg.seed + seed,
             )
         )
+    merged = cfg.out / "rgb_catcher_merge" if scaled else out
     if len(runs) > 1:
-        merge(MergeConfig(checkpoints=tuple(runs), out=out))
+        merge(MergeConfig(checkpoints=tuple(runs), out=merged))
+    if scaled:  # the merge's arm commands scaled about the first pass's labels' mean
+        start = merged if len(runs) > 1 else runs[0]
+        scale(ScaleConfig(checkpoint=start, about=runs[0], scale=cfg.rgb_catcher_arm_scale, out=out))
 
 
 def rgb_pair(cfg: PipelineConfig) -> str:

@@ -170,6 +170,13 @@ class PipelineConfig:
     object; the pair before on the same machine 96.7 / 89.4 %); with two more passes (seeds 2, 3)
     417 of 432 on seed 11, the two 412 on the same machine; with those and the pair before's three
     catchers, 1,252 of 1,296 over seeds 11-13 against the two's 1,248."""
+    rgb_catcher_arm_scale: float = 1.0
+    """The scale s of the rgb_catcher stage's merged catcher's arm commands about the mean of the
+    first pass's arm labels (`dydex scale`; OUT/rgb_catcher_merge is the merge; 1: the merge is
+    OUT/rgb_catcher itself), in (0, 2]. Measured (docs/results.md, study 25; seed 11, 48 per
+    object): on the merge of study 24's tracked passes 393 / 408 / 419 / 422 / 423 of 432 at s =
+    1.25 / 1.1 / 1 / 0.9 / 0.8, at 0.9 1,270 of 1,296 over seeds 11-13 against 1,254 and the unseen
+    objects at 87.4 %; on the committed RGB pair's catcher at 0.9, 416 against 412."""
     rgb_pair: str | None = None
     """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
     rgb_catcher stage's catcher) or "rgb" (the RGB stage's pair); None: "rgb_catcher" where that
@@ -191,6 +198,10 @@ class PipelineConfig:
             raise ValueError(
                 "PipelineConfig.rgb_catcher_seeds must be one or more seeds >= 0, "
                 f"got {self.rgb_catcher_seeds}"
+            )
+        if not 0.0 < self.rgb_catcher_arm_scale <= 2.0:
+            raise ValueError(
+                f"PipelineConfig.rgb_catcher_arm_scale must be in (0, 2], got {self.rgb_catcher_arm_scale}"
             )
         if self.rgb_pair not in (None, "rgb", "rgb_catcher"):
             raise ValueError(f"PipelineConfig.rgb_pair must be 'rgb' or 'rgb_catcher', got {self.rgb_pair!r}")
