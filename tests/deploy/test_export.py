@@ -22,25 +22,37 @@ RGB, GEOMETRIC = ROOT / "checkpoints" / "mappo_rgb", ROOT / "checkpoints" / "map
 N_ENVS, N_STEPS = 20, 50  # 1,000 recorded observations per agent and 1,000 head-camera frames
 
 
-@pytest.fixture(scope="module")
-def recorded():
-    """Observations of the geometric policy pair acting in its own env (randomisation on), and the
-    head-camera frame of every env at every step."""
+def _record(checkpoint, frames: list | None = None) -> dict[str, np.ndarray]:
+    """Observations of a policy pair acting in its own env on the exact features (randomisation
+    on); the head-camera frame of every env at every step appended to `frames` where it is given."""
     from dydex.sim.batch_render import RenderConfig
     from dydex.vision.camera import HeadCamera
 
-    env = HandoverEnv(run_env_config(GEOMETRIC, num_envs=N_ENVS, objects="train"), seed=1)
-    pair = PolicyPair(GEOMETRIC, env)
-    camera = HeadCamera(env, RenderConfig(width=96, height=96, camera=env.scene.robot.camera))
-    obs, frames, record = env.reset(seed=1), [], {a: [] for a in AGENTS}
+    env_cfg = run_env_config(checkpoint, num_envs=N_ENVS, objects="train", feature_source="geometric")
+    env = HandoverEnv(env_cfg, seed=1)
+    pair = PolicyPair(checkpoint, env)
+    camera = None
+    if frames is not None:
+        camera = HeadCamera(env, RenderConfig(width=96, height=96, camera=env.scene.robot.camera))
+    obs, record = env.reset(seed=1), {a: [] for a in AGENTS}
     for _ in range(N_STEPS):
         for a in AGENTS:
             record[a].append(obs[a].copy())
-        frames.append(camera.render(env)[0])
+        if camera is not None:
+            frames.append(camera.render(env)[0])
         obs = env.step(pair.act(env, obs)[0])[0]
-    camera.close()
+    if camera is not None:
+        camera.close()
     env.close()
-    return {a: np.concatenate(v).astype(np.float32) for a, v in record.items()}, np.concatenate(frames)
+    return {a: np.concatenate(v).astype(np.float32) for a, v in record.items()}
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """Per checkpoint, its pair's observations (`_record`); the geometric run's head-camera frames."""
+    frames = []
+    obs = {"geometric": _record(GEOMETRIC, frames), "rgb": _record(RGB)}
+    return obs, np.concatenate(frames)
 
 
 def _run(path, x):
@@ -50,7 +62,7 @@ def _run(path, x):
 
 @pytest.mark.parametrize("name, checkpoint", [("rgb", RGB), ("geometric", GEOMETRIC)])
 def test_actors_match_torch_on_recorded_observations(exports, recorded, name, checkpoint):
-    obs, _ = recorded
+    obs = recorded[0][name]
     manifest = read_manifest(exports[name])
     env = HandoverEnv(
         dataclasses.replace(run_env_config(checkpoint), num_envs=1, objects="cube", feature_source="none")

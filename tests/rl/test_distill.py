@@ -139,17 +139,25 @@ def test_round_schedule_falls_from_lr_to_lr_final_along_a_cosine_and_restarts():
         np.testing.assert_allclose(seen, expect, rtol=1e-9)
 
 
-def _rgb_student(tmp_path):
-    """The committed RGB pair's first member (`dydex split`): its thrower, a DAgger student of an
-    earlier geometric pair, beside a catcher distilled in rgb mode, with the geometric pair's
-    observations (its f rendered)."""
+def _narrower_student(tmp_path):
+    """The committed geometric pair's first member (`dydex split`): its thrower, its catcher one of
+    the six catcher members (a sixth of the merge's width), with the geometric pair's observations."""
     from dydex.policies.ensemble import SplitConfig, split
 
-    return split(SplitConfig(checkpoint=TEACHER.parent / "mappo_rgb", out=tmp_path / "rgb_split"))[0]
+    return split(SplitConfig(checkpoint=TEACHER, out=tmp_path / "split"))[0]
+
+
+def _other_teacher(tmp_path):
+    """A second teacher of the same observations: the geometric pair with both agents' arm commands
+    halved about 0 (`dydex scale`)."""
+    from dydex.policies.scaling import ScaleConfig, scale
+
+    half = scale(ScaleConfig(checkpoint=TEACHER, agent="thrower", scale=0.5, out=tmp_path / "half_thrower"))
+    return scale(ScaleConfig(checkpoint=half, agent="catcher", scale=0.5, out=tmp_path / "half"))
 
 
 def test_an_ensemble_of_teachers_labels_with_the_mean_of_their_actions(tmp_path):
-    other = _rgb_student(tmp_path)  # the same observations (its f is rendered, here fed geometric)
+    other = _other_teacher(tmp_path)  # the same observations
     cfg = _cfg(tmp_path, 1)
     d = Distiller(DistillConfig(**{**cfg.__dict__, "teacher_ensemble": (other,)}))
     privileged = d.env.privileged_observations()
@@ -160,7 +168,7 @@ def test_an_ensemble_of_teachers_labels_with_the_mean_of_their_actions(tmp_path)
         with torch.no_grad():
             one, two = (t[a].actor(obs).clamp(-1, 1).numpy() for t in (d.teacher, second))
         np.testing.assert_allclose(labels[a], (one + two) / 2, rtol=1e-6, atol=1e-7)
-        assert np.abs(one - two).max() > 1e-3  # two different teachers
+        assert np.abs(one - two)[:, :7].max() > 1e-4  # two different teachers: the arms' commands differ
 
 
 def test_an_ensemble_teacher_with_other_observations_is_refused(tmp_path):
@@ -182,13 +190,16 @@ def test_a_student_init_starts_the_student_with_its_own_widths_and_normalisers(t
     import json
     import shutil
 
-    rgb = _rgb_student(tmp_path)  # a student of an earlier, narrower teacher
-    start = tmp_path / "start"
-    start.mkdir()
-    shutil.copy(rgb / "checkpoint.pt", start / "checkpoint.pt")
-    config = json.loads((rgb / "config.json").read_text())
-    config["env"]["feature_source"] = "none"  # the tests' student env
-    (start / "config.json").write_text(json.dumps(config))
+    member = _narrower_student(tmp_path)  # narrower than its teacher
+    start, rgb = tmp_path / "start", tmp_path / "rgb"
+    config = json.loads((member / "config.json").read_text())
+    for run, source in ((start, "none"), (rgb, "rgb")):  # the tests' student env; another source
+        run.mkdir()
+        shutil.copy(member / "checkpoint.pt", run / "checkpoint.pt")
+        (run / "config.json").write_text(
+            json.dumps(config | {"env": config["env"] | {"feature_source": source}})
+        )
+    config["env"]["feature_source"] = "none"
     cfg = _cfg(tmp_path / "student", 1)
     d = Distiller(DistillConfig(**{**cfg.__dict__, "student_init": start}))
     first, _ = load_agents(start, d.env)
