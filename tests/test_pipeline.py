@@ -186,8 +186,8 @@ def test_stages_chain_and_finished_ones_are_skipped(tmp_path, monkeypatch):
     runs = [json.loads((p / "config.json").read_text()) for p in passes]
     assert [r["distill"]["init_from"] for r in runs] == [str(paired / "checkpoint.pt")] * 2
     assert [(r["distill"]["seed"], r["distill"]["lr"], r["distill"]["objects"]) for r in runs] == [
-        (0, 1e-3, "cube"),
-        (1, 1e-3, "cube"),
+        (2, 1e-3, "cube"),
+        (3, 1e-3, "cube"),
     ]
     assert all(
         r["distill"]["student_only"] == ["thrower"] and r["env"]["feature_source"] == "rgb" for r in runs

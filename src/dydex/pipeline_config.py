@@ -150,33 +150,43 @@ class PipelineConfig:
     """The object set of the `rgb_chain_seeds` passes: the training objects, where the RGB pair
     falls short of its goal."""
     rgb_catcher_prior: ExpertDistillConfig = field(
-        default_factory=lambda: ExpertDistillConfig(agents=("catcher",))
+        default_factory=lambda: ExpertDistillConfig(
+            agents=("catcher",),
+            action_filter=(0.5, 0.35),
+            averaged=("catcher.q", "catcher.tau_f"),
+            average_weight=0.3,
+            average_trend=0.05,
+        )
     )
     """The rgb_catcher stage's start: a catcher distilled from nothing beside the privileged
-    thrower (geometric f, the thrower's filter off: the defaults; `out` OUT/rgb_catcher_prior,
-    about 3.3 min). Its `catcher_history` is the stage's passes' (docs/results.md, study 21: 4
-    frames did not beat 1 in rgb mode). Distilled under the pairs' filter (0.5, 0.35) it starts 33
-    of 864 better on the exact features, and the stage from it ends level (413 against 412 of 432
-    on seed 11, study 23)."""
-    rgb_catcher_seeds: tuple[int, ...] = (0, 1)
+    thrower (geometric f) under the pairs' filter (0.5, 0.35), its q and tau_f tracked beside the
+    readings (alpha-beta trackers, w 0.3, b 0.05; `out` OUT/rgb_catcher_prior, about 3.3 min;
+    docs/results.md, study 24's tB). Its `catcher_history`, averaged parts and gains are the
+    stage's passes' (study 21: 4 frames did not beat 1 in rgb mode). Untracked and without the
+    thrower's filter (the ExpertDistillConfig defaults) the stage gives 412 of 432 on seed 11
+    against this start's 419 unscaled (study 24)."""
+    rgb_catcher_seeds: tuple[int, ...] = (2, 3)
     """The rgb_catcher stage's passes, by their seeds (added to `seed`), each from the
     `rgb_catcher_prior` catcher beside OUT/rgb's thrower (`dydex pair`, OUT/rgb_catcher_pair):
     distilled from the privileged catcher in rgb mode on that thrower's throws, which it keeps (the
     catcher stage's settings and learning rates, on `rgb_chain_objects`), in
-    OUT/rgb_catcher_pass<k>; OUT/rgb_catcher is their merge (one pass: OUT/rgb_catcher itself).
-    Measured (docs/results.md, studies 21 and 22; 48 episodes per object): the two passes 96.3 and
+    OUT/rgb_catcher_pass<k>, merged. Seeds 2 and 3 are study 24's passes from tB (cB2, cB3).
+    Measured from the untracked start (docs/results.md, studies 21 and 22; 48 episodes per object),
+    seeds 0 and 1: the two passes 96.3 and
     93.8 % on seed 11's training objects, their mean action 96.8 / 88.1 % over seeds 11-13 (training
     / unseen objects; the RGB pair before it 96.5 / 89.0 %) and 96.8 / 88.1 % on seed 0 (100 per
     object; the pair before on the same machine 96.7 / 89.4 %); with two more passes (seeds 2, 3)
     417 of 432 on seed 11, the two 412 on the same machine; with those and the pair before's three
     catchers, 1,252 of 1,296 over seeds 11-13 against the two's 1,248."""
-    rgb_catcher_arm_scale: float = 1.0
+    rgb_catcher_arm_scale: float = 0.8
     """The scale s of the rgb_catcher stage's merged catcher's arm commands about the mean of the
     first pass's arm labels (`dydex scale`; OUT/rgb_catcher_merge is the merge; 1: the merge is
     OUT/rgb_catcher itself), in (0, 2]. Measured (docs/results.md, study 25; seed 11, 48 per
     object): on the merge of study 24's tracked passes 393 / 408 / 419 / 422 / 423 of 432 at s =
     1.25 / 1.1 / 1 / 0.9 / 0.8, at 0.9 1,270 of 1,296 over seeds 11-13 against 1,254 and the unseen
-    objects at 87.4 %; on the committed RGB pair's catcher at 0.9, 416 against 412."""
+    objects at 87.4 %; at 0.8 1,268 and 89.4 %, on seed 0 97.0 / 89.8 % (100 per object):
+    the committed RGB pair;; on the untracked stage's catcher at 0.9, 416
+    against 412."""
     rgb_pair: str | None = None
     """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
     rgb_catcher stage's catcher) or "rgb" (the RGB stage's pair); None: "rgb_catcher" where that
