@@ -49,8 +49,8 @@ The shipped policies come from these stages: the geometric pair (`checkpoints/ma
 is the mean of two runs of the catcher stage on the thrower of an earlier ensemble (`dydex merge
 --flatten`): one from that ensemble's catcher, one from the catcher of this recipe run from nothing
 (docs/results.md, studies 16 and 18); the RGB pair (`checkpoints/mappo_rgb`) is the rgb_catcher
-stage on the pair of the rgb stage run on an earlier geometric pair (its thrower; studies 13, 21 and
-22). Priors of the same recipe on other seeds differ by up to 15 points of
+stage on the pair of the rgb stage run on an earlier geometric pair (its thrower; studies 13, 21, 22,
+24 and 25). Priors of the same recipe on other seeds differ by up to 15 points of
 success, and their mean action is better than any of them (docs/results.md).
 MAPPO from the prior lost its successes within a few hundred iterations in every run measured
 without the anchor to its start; anchored (`mappo_anchor_coef`), MAPPO from a distilled pair kept

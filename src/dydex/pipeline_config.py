@@ -185,7 +185,7 @@ class PipelineConfig:
     object): on the merge of study 24's tracked passes 393 / 408 / 419 / 422 / 423 of 432 at s =
     1.25 / 1.1 / 1 / 0.9 / 0.8, at 0.9 1,270 of 1,296 over seeds 11-13 against 1,254 and the unseen
     objects at 87.4 %; at 0.8 1,268 and 89.4 %, on seed 0 97.0 / 89.8 % (100 per object):
-    the committed RGB pair;; on the untracked stage's catcher at 0.9, 416
+    the committed RGB pair; on the untracked stage's catcher at 0.9, 416
     against 412."""
     rgb_pair: str | None = None
     """The RGB pair the eval stage measures: "rgb_catcher" (the RGB stage's thrower with the
