@@ -26,12 +26,11 @@ import numpy as np
 import torch
 
 from dydex.envs.handover import AGENTS
+from dydex.policies.ensemble import _linear_keys
 from dydex.runs import atomic_save
 from dydex.serialize import write_json
 
 __all__ = ["ScaleConfig", "scale", "scale_arm"]
-
-ACTOR = "actor.net."
 
 
 @dataclass
@@ -63,16 +62,10 @@ def _dataset(path: Path) -> Path:
     return path / "dataset.npz" if path.is_dir() else path
 
 
-def _last_layer(state: dict) -> str:
-    """The name (without `.weight`) of the actor's output layer in an agent's state dict."""
-    layers = {k[len(ACTOR) :].split(".")[0] for k in state if k.startswith(ACTOR) and ".weight" in k}
-    return f"{ACTOR}{max(int(i) for i in layers)}"
-
-
 def scale_arm(state: dict, arm: slice, scale: float, mean: torch.Tensor) -> dict:
     """A copy of an agent's state dict whose actor's `arm` outputs are `mean + scale (out - mean)`."""
     state = dict(state)
-    name = _last_layer(state)
+    name = _linear_keys(state, "actor.net")[-1]  # a merge's packed inner layers are not listed: no matter
     w, b = state[f"{name}.weight"].clone(), state[f"{name}.bias"].clone()
     w[arm] *= scale
     b[arm] = scale * b[arm] + (1.0 - scale) * mean.to(b.dtype)
